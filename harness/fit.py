@@ -412,6 +412,15 @@ def _exact_to_physical(beta: FloatArray, g: float, k2: bool, drift: bool
     return np.array(vals), np.array(jac)
 
 
+def _inv(m: FloatArray) -> FloatArray:
+    return np.asarray(np.linalg.inv(m), dtype=np.float64)
+
+
+def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
+    beta, *_ = np.linalg.lstsq(x, y, rcond=None)
+    return np.asarray(beta, dtype=np.float64)
+
+
 def _scaled_cov(resid_w: FloatArray, info_inv: FloatArray, dof: int) -> tuple[FloatArray, float]:
     s2 = float(resid_w @ resid_w) / dof if dof > 0 else 0.0
     return s2 * info_inv, s2
@@ -502,10 +511,10 @@ def _fit_exact(sweep: Sweep, present: tuple[str, ...], names: tuple[str, ...], k
     yw = sweep.code * sw
     lin_names = ["sin", "cos", "offset", *(["k2"] if k2 else []), *(["drift"] if drift else [])]
     condition = _check_rank(xw, lin_names)
-    beta, *_ = np.linalg.lstsq(xw, yw, rcond=None)
+    beta = _lstsq(xw, yw)
     resid = sweep.code - x @ beta
     dof = sweep.n - x.shape[1]
-    info_inv = np.linalg.inv(xw.T @ xw)
+    info_inv = _inv(xw.T @ xw)
     cov_lin, s2 = _scaled_cov(resid * sw, info_inv, dof)
     vals, jac = _exact_to_physical(beta, g, k2, drift)
     cov = jac @ cov_lin @ jac.T
@@ -551,10 +560,10 @@ def _fit_paper(sweep: Sweep, present: tuple[str, ...], k0: float, g: float, k2: 
     sw = np.sqrt(sweep.weights()) / k0  # code_std is in codes; rows are in m/s²
     xw, yw = x * sw[:, None], y * sw
     condition = _check_rank(xw, lin_names)
-    beta, *_ = np.linalg.lstsq(xw, yw, rcond=None)
+    beta = _lstsq(xw, yw)
     resid_mps2 = y - x @ beta
     dof = sweep.n - x.shape[1]
-    info_inv = np.linalg.inv(xw.T @ xw)
+    info_inv = _inv(xw.T @ xw)
     cov_lin, s2 = _scaled_cov(resid_mps2 * sw, info_inv, dof)
     names = _names(k2, drift)
     # reorder (Δα rad, δa, dk, ...) → (δa, k, Δα deg, ...)
@@ -618,7 +627,7 @@ def _run_least_squares(
     r = np.asarray(res.fun, dtype=np.float64)
     s2 = float(r @ r) / dof if dof > 0 else 0.0
     try:
-        cov = s2 * np.linalg.inv(jtj)
+        cov = s2 * _inv(jtj)
     except np.linalg.LinAlgError:
         raise DesignError("nonlinear fit: the Jacobian is singular at the solution") from None
     return res, cov, s2
@@ -761,7 +770,7 @@ def _fit_reversal(sweep: Sweep, present: tuple[str, ...], names: tuple[str, ...]
         g_row[n_lin:] = math.degrees(1.0) * (row @ basis)
         comps.append(MisalignmentComponent(
             _label(row), (float(row[0]), float(row[1]), float(row[2])),
-            float(g_row @ res.x), float(math.sqrt(max(g_row @ cov_p @ g_row, 0.0)))))
+            float(g_row @ res.x), float(math.sqrt(max(float(g_row @ cov_p @ g_row), 0.0)))))
     resid = sweep.code - _model_codes(res.x[:n_lin], sweep, phase_of(res.x[n_lin:]), g, k2, drift)
     jw = _plain_jacobian(res.x, sweep, phase_of, g, k2, drift, rank)
     condition = _check_rank(jw, [*names[:2], *names[3:], *[f"phase{i}" for i in range(rank)]])

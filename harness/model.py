@@ -39,7 +39,10 @@ def nominal_scale_mps2_per_code(
     pga: int,
     g_mps2: float = STANDARD_GRAVITY_MPS2,
 ) -> float:
-    """k0 in (m/s²)/code: code = −MinCode·PGA·V/VDD and V = S·a/g, so k0 = g·VDD/(|MinCode|·PGA·S)."""
+    """k0 in (m/s²)/code.
+
+    code = −MinCode·PGA·V/VDD and V = S·a/g, so k0 = g·VDD/(|MinCode|·PGA·S).
+    """
     if pga not in ADS1100_PGA:
         raise InputError(f"pga {pga!r}: expected one of 1, 2, 4, 8")
     for name, value in (("vdd", vdd_v), ("sensitivity", sensitivity_v_per_g)):
