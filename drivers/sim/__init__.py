@@ -1,0 +1,1 @@
+"""Faithful simulators of the station's hardware; drivers run unchanged on top of them."""
