@@ -39,6 +39,9 @@ LOSSES: tuple[str, ...] = ("linear", "soft_l1", "huber", "cauchy", "arctan")
 ARC_WARNING_DEG = 180.0
 #: Above this condition number the design is flagged as near-singular.
 CONDITION_WARNING = 1.0e3
+#: A fitted scale factor outside this multiple of k0 means a wrong k0 or a channel that does
+#: not see gravity; no passport is issued from it.
+SCALE_RATIO_RANGE = (1.0 / 3.0, 3.0)
 #: Relative singular-value threshold below which a design is rank-deficient.
 _RANK_RTOL = 1.0e-10
 
@@ -85,6 +88,19 @@ MOUNTING_ALIASES: dict[str, str] = {
     "sensor_flip": "C",
     "both_flip": "D",
 }
+
+
+def scale_off_nominal_message(ratio: float) -> str:
+    return (f"fitted scale factor is {ratio:.3g} × k0, outside "
+            f"[{SCALE_RATIO_RANGE[0]:.3g}, {SCALE_RATIO_RANGE[1]:.3g}]: wrong k0 (ADC data rate, "
+            "PGA, VDD, sensitivity) or a channel that does not see gravity")
+
+
+def _check_scale(result: FitResult) -> FitResult:
+    ratio = result.values["scale_mps2_per_code"] / result.k0_mps2_per_code
+    if not SCALE_RATIO_RANGE[0] <= ratio <= SCALE_RATIO_RANGE[1]:
+        raise InputError(scale_off_nominal_message(ratio))
+    return result
 
 
 def resolve_mounting(name: str, table: Mapping[str, Mounting] | None = None) -> Mounting:
@@ -313,8 +329,8 @@ def exact_design(sweep: Sweep, *, k2: bool = False, drift: bool = False) -> Floa
 
 def _arc_deg(theta_deg: FloatArray) -> tuple[float, int]:
     """Span of the distinct directions (360° minus the largest circular gap) and their count."""
-    u = np.unique(np.round(np.mod(theta_deg, 360.0), 9))
-    u = u[u < 360.0 - 1e-9] if u.size > 1 else u
+    # round, then wrap again: 359.9999999999 and -1e-12 round to 360.0, which is the 0° direction
+    u = np.unique(np.mod(np.round(np.mod(theta_deg, 360.0), 9), 360.0))
     if u.size < 2:
         return 0.0, int(u.size)
     gaps = np.diff(np.concatenate([u, [u[0] + 360.0]]))
@@ -327,9 +343,11 @@ def _check_rank(x: FloatArray, names: Sequence[str]) -> float:
     if np.any(scale == 0):
         raise DesignError(f"design: column {names[int(np.argmin(scale))]} is identically zero")
     sv = np.linalg.svd(x / scale, compute_uv=False)
-    if sv[-1] <= _RANK_RTOL * sv[0]:
+    # svd returns min(rows, columns) values: fewer rows than columns is rank-deficient too
+    rank = int(np.sum(sv > _RANK_RTOL * sv[0]))
+    if rank < x.shape[1]:
         raise DesignError(
-            f"design is rank-deficient ({int(np.sum(sv > _RANK_RTOL * sv[0]))} of {len(names)} "
+            f"design is rank-deficient ({rank} of {len(names)} "
             f"columns identifiable): the angles cannot separate {', '.join(names)}"
         )
     return float(sv[0] / sv[-1])
@@ -344,7 +362,7 @@ def _diagnostics(
     covariance: FloatArray,
     condition: float,
 ) -> DesignDiagnostics:
-    info_inv = np.linalg.inv(xw.T @ xw)
+    info_inv = _normal_inverse(xw)
     crb = noise_code_std**2 * (jac @ info_inv @ jac.T)
     predicted = {n: float(math.sqrt(max(crb[i, i], 0.0))) for i, n in enumerate(names)}
     shape_cov = jac @ info_inv @ jac.T
@@ -385,6 +403,10 @@ def _exact_to_physical(beta: FloatArray, g: float, k2: bool, drift: bool
     a, b, c = beta[0], beta[1], beta[2]
     r2 = a * a + b * b
     r = math.sqrt(r2)
+    r3 = r * r * r  # the Jacobian divides by r³: it must neither vanish nor underflow
+    if not (r3 > 0 and math.isfinite(g / r3)):
+        raise InputError("code: the sweep has no sin/cos (gravity) component, so the scale factor "
+                         "is undefined; is the channel dead?")
     k = g / r
     dk = np.zeros(beta.size)
     dk[0], dk[1] = -g * a / r**3, -g * b / r**3
@@ -412,8 +434,19 @@ def _exact_to_physical(beta: FloatArray, g: float, k2: bool, drift: bool
     return np.array(vals), np.array(jac)
 
 
-def _inv(m: FloatArray) -> FloatArray:
-    return np.asarray(np.linalg.inv(m), dtype=np.float64)
+def _normal_inverse(x: FloatArray) -> FloatArray:
+    """(xᵀx)⁻¹ from the SVD of column-scaled x.
+
+    inv(xᵀx) squares the condition number: a design that passes the rank test (cond up to
+    1e10) could still make it raise LinAlgError or return noise. DesignError when x is singular.
+    """
+    scale = np.max(np.abs(x), axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    _, sv, vt = np.linalg.svd(x / scale, full_matrices=False)
+    if sv.size < x.shape[1] or not sv[-1] > _RANK_RTOL * sv[0]:
+        raise DesignError("design is rank-deficient: its information matrix is singular")
+    inner = (vt.T / sv**2) @ vt
+    return np.asarray(inner / np.outer(scale, scale), dtype=np.float64)
 
 
 def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
@@ -463,6 +496,8 @@ def fit(
         raise InputError(f"loss {loss!r}: expected one of {', '.join(LOSSES)}")
     if loss != "linear" and method != "nonlinear":
         raise InputError(f"loss {loss!r} needs method 'nonlinear'")
+    if not (math.isfinite(f_scale_code) and f_scale_code > 0):
+        raise InputError(f"f_scale_code {f_scale_code!r}: expected a positive finite number")
     if not (math.isfinite(k0_mps2_per_code) and k0_mps2_per_code > 0):
         raise InputError(f"k0 {k0_mps2_per_code!r}: expected a positive finite number")
     _check_g(g_mps2)
@@ -478,17 +513,19 @@ def fit(
     if len(present) > 1:
         if method == "paper":
             raise InputError("method 'paper' takes one mounting; use 'exact' for reversal data")
-        return _fit_reversal(sweep, present, names, k0_mps2_per_code, g_mps2, k2, drift, loss,
-                             f_scale_code, noise_code_std, split_misalignment)
+        return _check_scale(_fit_reversal(sweep, present, names, k0_mps2_per_code, g_mps2, k2,
+                                          drift, loss, f_scale_code, noise_code_std,
+                                          split_misalignment, method))
     if split_misalignment:
         raise IdentifiabilityError(
             "misalignment: one mounting measures only table_zero+face+sensor (Δα1+Δα2 and the "
             "table zero share one column); add reversal mountings to split them"
         )
     if method == "paper":
-        return _fit_paper(sweep, present, k0_mps2_per_code, g_mps2, k2, drift, noise_code_std)
-    exact = _fit_exact(sweep, present, names, k0_mps2_per_code, g_mps2, k2, drift,
-                       noise_code_std)
+        return _check_scale(_fit_paper(sweep, present, k0_mps2_per_code, g_mps2, k2, drift,
+                                       noise_code_std))
+    exact = _check_scale(_fit_exact(sweep, present, names, k0_mps2_per_code, g_mps2, k2, drift,
+                                    noise_code_std))
     if method == "exact":
         return exact
     return _fit_nonlinear_single(exact, sweep, names, k0_mps2_per_code, g_mps2, k2, drift, loss,
@@ -514,7 +551,7 @@ def _fit_exact(sweep: Sweep, present: tuple[str, ...], names: tuple[str, ...], k
     beta = _lstsq(xw, yw)
     resid = sweep.code - x @ beta
     dof = sweep.n - x.shape[1]
-    info_inv = _inv(xw.T @ xw)
+    info_inv = _normal_inverse(xw)
     cov_lin, s2 = _scaled_cov(resid * sw, info_inv, dof)
     vals, jac = _exact_to_physical(beta, g, k2, drift)
     cov = jac @ cov_lin @ jac.T
@@ -563,7 +600,7 @@ def _fit_paper(sweep: Sweep, present: tuple[str, ...], k0: float, g: float, k2: 
     beta = _lstsq(xw, yw)
     resid_mps2 = y - x @ beta
     dof = sweep.n - x.shape[1]
-    info_inv = _inv(xw.T @ xw)
+    info_inv = _normal_inverse(xw)
     cov_lin, s2 = _scaled_cov(resid_mps2 * sw, info_inv, dof)
     names = _names(k2, drift)
     # reorder (Δα rad, δa, dk, ...) → (δa, k, Δα deg, ...)
@@ -622,13 +659,21 @@ def _run_least_squares(
     res = least_squares(residuals, p0, method="trf", loss=loss, f_scale=f_scale,
                         x_scale=x_scale, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
     jac = np.asarray(res.jac, dtype=np.float64)
-    jtj = jac.T @ jac
     dof = sweep.n - p0.size
     r = np.asarray(res.fun, dtype=np.float64)
+    if loss != "linear":
+        # A robust fit's uncertainty is that of its inliers: rows within 3 robust standard
+        # deviations (MAD), with the plain Jacobian — the outliers' residuals would inflate it.
+        s_rob = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+        keep = np.abs(r) <= 3.0 * s_rob if s_rob > 0 else np.ones(r.size, dtype=bool)
+        jac = _plain_jacobian(np.asarray(res.x, dtype=np.float64), sweep, phase_of, g, k2,
+                              drift, n_phase)[keep]
+        r = r[keep]
+        dof = int(keep.sum()) - p0.size
     s2 = float(r @ r) / dof if dof > 0 else 0.0
     try:
-        cov = s2 * _inv(jtj)
-    except np.linalg.LinAlgError:
+        cov = s2 * _normal_inverse(jac)
+    except (DesignError, np.linalg.LinAlgError):
         raise DesignError("nonlinear fit: the Jacobian is singular at the solution") from None
     return res, cov, s2
 
@@ -717,7 +762,9 @@ def _label(coeffs: FloatArray) -> str:
 
 def _fit_reversal(sweep: Sweep, present: tuple[str, ...], names: tuple[str, ...], k0: float,
                   g: float, k2: bool, drift: bool, loss: str, f_scale: float,
-                  noise_code_std: float | None, split: bool) -> FitResult:
+                  noise_code_std: float | None, split: bool, method: str) -> FitResult:
+    """Joint fit of several mountings (always on the exact model: nonlinear least squares with
+    a common bias and scale); ``method`` only labels the result."""
     signs = np.array([sweep.phase_signs[sweep.mounting.index(m)] for m in present])
     # identifiable directions of (e0, e1, e2): an orthonormal basis of the sign rows' span
     _, sv, vt = np.linalg.svd(signs)
@@ -777,7 +824,7 @@ def _fit_reversal(sweep: Sweep, present: tuple[str, ...], names: tuple[str, ...]
     noise = _noise_for_prediction(noise_code_std, sweep, s2)
     diag = _diagnostics(jw, jac, names, sweep, noise, cov, condition)
     return FitResult(
-        method="exact", names=names, values=dict(zip(names, map(float, vals), strict=True)),
+        method=method, names=names, values=dict(zip(names, map(float, vals), strict=True)),
         covariance=cov, k0_mps2_per_code=k0, g_mps2=g, residuals_code=resid,
         residual_rms_mps2=float(vals[1] * math.sqrt(np.mean(resid**2))), n=sweep.n,
         dof=sweep.n - p0.size, design=diag, misalignment_measures=_label(signs[0]),

@@ -23,12 +23,9 @@ ADS1100_PGA: tuple[int, ...] = (1, 2, 4, 8)
 
 def ads1100_min_code(data_rate_sps: int) -> int:
     """MinCode of the ADS1100 at a data rate; raises InputError for a rate the chip lacks."""
-    try:
-        return ADS1100_MIN_CODE[int(data_rate_sps)]
-    except (KeyError, ValueError, TypeError):
-        raise InputError(
-            f"data rate {data_rate_sps!r}: expected one of 8, 16, 32, 128 samples/s"
-        ) from None
+    if isinstance(data_rate_sps, bool) or data_rate_sps not in ADS1100_MIN_CODE:
+        raise InputError(f"data rate {data_rate_sps!r}: expected one of 8, 16, 32, 128 samples/s")
+    return ADS1100_MIN_CODE[int(data_rate_sps)]
 
 
 def nominal_scale_mps2_per_code(
@@ -43,7 +40,7 @@ def nominal_scale_mps2_per_code(
 
     code = −MinCode·PGA·V/VDD and V = S·a/g, so k0 = g·VDD/(|MinCode|·PGA·S).
     """
-    if pga not in ADS1100_PGA:
+    if isinstance(pga, bool) or pga not in ADS1100_PGA:
         raise InputError(f"pga {pga!r}: expected one of 1, 2, 4, 8")
     for name, value in (("vdd", vdd_v), ("sensitivity", sensitivity_v_per_g)):
         if not (math.isfinite(value) and value > 0):
