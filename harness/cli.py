@@ -19,12 +19,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from harness import cli_fit, cli_layout
+    from harness import cli_fit, cli_layout, cli_scan
 
     parser = _Parser(prog="harness", description=__doc__)
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (cli_fit, cli_layout):
+    for module in (cli_fit, cli_layout, cli_scan):
         module.register(sub)
     return parser
 

@@ -52,7 +52,7 @@ def local_g(args: argparse.Namespace) -> float:
     return STANDARD_GRAVITY_MPS2 if args.g is None else float(args.g)
 
 
-def nominal_k0(args: argparse.Namespace, g: float) -> float:
+def nominal_k0(args: argparse.Namespace) -> float:
     chain = {"--vdd": args.vdd, "--sensitivity": args.sensitivity,
              "--data-rate": args.data_rate, "--pga": args.pga}
     given = [k for k, v in chain.items() if v is not None]
@@ -67,7 +67,7 @@ def nominal_k0(args: argparse.Namespace, g: float) -> float:
         raise InputError(f"nominal scale: give --k0, or all of {', '.join(chain)} "
                          f"(missing {', '.join(missing)})")
     return nominal_scale_mps2_per_code(vdd_v=args.vdd, sensitivity_v_per_g=args.sensitivity,
-                                       data_rate_sps=args.data_rate, pga=args.pga, g_mps2=g)
+                                       data_rate_sps=args.data_rate, pga=args.pga)
 
 
 def analyze_table(table: SweepTable, opts: FitOptions) -> dict[str, AxisAnalysis]:
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method not in METHODS:
         raise InputError(f"--method {args.method!r}: expected one of {', '.join(METHODS)}")
     g = local_g(args)
-    k0 = nominal_k0(args, g)
+    k0 = nominal_k0(args)
     opts = FitOptions(k0_mps2_per_code=k0, g_mps2=g, method=args.method, k2=args.k2,
                       drift=args.drift, loss=args.loss, tolerance_u=args.tolerance_u)
     table = read_sweep(args.sweep)

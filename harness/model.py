@@ -34,20 +34,20 @@ def nominal_scale_mps2_per_code(
     sensitivity_v_per_g: float,
     data_rate_sps: int,
     pga: int,
-    g_mps2: float = STANDARD_GRAVITY_MPS2,
 ) -> float:
     """k0 in (m/s²)/code.
 
-    code = −MinCode·PGA·V/VDD and V = S·a/g, so k0 = g·VDD/(|MinCode|·PGA·S).
+    code = −MinCode·PGA·V/VDD and V = S·a/g_n, so k0 = g_n·VDD/(|MinCode|·PGA·S). The sensitivity
+    S is per *standard* gravity g_n (datasheets state mV/g), so k0 does not depend on local g;
+    local g enters the model only as the input g·sin(α).
     """
     if isinstance(pga, bool) or pga not in ADS1100_PGA:
         raise InputError(f"pga {pga!r}: expected one of 1, 2, 4, 8")
     for name, value in (("vdd", vdd_v), ("sensitivity", sensitivity_v_per_g)):
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{name} {value!r}: expected a positive finite number")
-    _check_g(g_mps2)
     min_code = ads1100_min_code(data_rate_sps)
-    return g_mps2 * vdd_v / (abs(min_code) * pga * sensitivity_v_per_g)
+    return STANDARD_GRAVITY_MPS2 * vdd_v / (abs(min_code) * pga * sensitivity_v_per_g)
 
 
 def normal_gravity_mps2(latitude_deg: float, height_m: float = 0.0) -> float:

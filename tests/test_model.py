@@ -39,10 +39,10 @@ def test_k0_matches_the_notes_table(rate: int, codes_per_g: float, mg_per_code: 
 
 
 def test_k0_formula_exactly() -> None:
-    # k0 = g·VDD/(|MinCode|·PGA·S)
+    # k0 = g_n·VDD/(|MinCode|·PGA·S): the sensitivity is per standard g, never local g
     got = nominal_scale_mps2_per_code(vdd_v=3.3, sensitivity_v_per_g=0.66, data_rate_sps=16,
-                                      pga=4, g_mps2=9.81)
-    assert got == pytest.approx(9.81 * 3.3 / (16384 * 4 * 0.66), rel=1e-15)
+                                      pga=4)
+    assert got == pytest.approx(9.80665 * 3.3 / (16384 * 4 * 0.66), rel=1e-15)
 
 
 @pytest.mark.parametrize("pga", [1, 2, 4, 8])
@@ -87,9 +87,6 @@ def test_unknown_data_rate_is_an_input_error(rate: object) -> None:
         ({"sensitivity_v_per_g": 0.0}, "sensitivity"),
         ({"sensitivity_v_per_g": math.nan}, "sensitivity"),
         ({"sensitivity_v_per_g": -math.inf}, "sensitivity"),
-        ({"g_mps2": 9.0}, "g"),
-        ({"g_mps2": 10.5}, "g"),
-        ({"g_mps2": math.nan}, "g"),
     ],
 )
 def test_bad_scale_inputs_raise_input_error(kwargs: dict[str, object], match: str) -> None:
