@@ -1,0 +1,146 @@
+"""Driver registry: the station file names a stage driver and its parameters; this builds it.
+
+The simulated station uses the same entries with simulated transports (a pty or ``simserial://``
+URL, python-can's ``virtual`` bus, a simulated I2C bus, a simulated operator) — never other
+driver classes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.ads1100 import Ads1100
+from drivers.base import Clock, Operator, Positioner
+from drivers.transport import open_serial
+from harness.errors import InputError
+
+
+@dataclass
+class BuiltStage:
+    """A stage driver with what the station must call to release it and to count its retries."""
+
+    positioner: Positioner
+    close: Callable[[], None]
+    retries: Callable[[], int]
+    move_timeout_s: float = 120.0
+    extra_closers: list[Callable[[], None]] = field(default_factory=list)
+
+
+class _Params:
+    """Strict reading of one driver's parameters from the ``[stage]`` table."""
+
+    def __init__(self, table: Mapping[str, Any], source: str) -> None:
+        self.data = {k: v for k, v in table.items() if k != "driver"}
+        self.source = source
+        self.used: set[str] = set()
+
+    def fail(self, key: str, what: str) -> InputError:
+        return InputError(f"{self.source}: stage.{key}: {what}")
+
+    def get(self, key: str, kind: type, default: Any = ...) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                raise self.fail(key, "missing")
+            return default
+        v = self.data[key]
+        if kind is float:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise self.fail(key, f"expected a number, got {v!r}")
+            return float(v)
+        if kind is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise self.fail(key, f"expected an integer, got {v!r}")
+            return v
+        if not isinstance(v, kind) or (kind is str and not v):
+            raise self.fail(key, f"expected {kind.__name__}, got {v!r}")
+        return v
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise self.fail(unknown[0], "unknown key for this driver")
+
+
+def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | None,
+                source: str = "station file") -> BuiltStage:
+    """Build the stage driver named by ``table["driver"]``."""
+    driver = table.get("driver")
+    p = _Params(table, source)
+    timeout = p.get("move_timeout_s", float, 120.0)
+    if driver == "zaber-ascii":
+        from drivers.zaber import ZaberAsciiStage
+
+        url = p.get("url", str)
+        link = open_serial(url, baudrate=p.get("baudrate", int, 115200),
+                           timeout_s=p.get("timeout_s", float, 0.5), device="zaber-ascii")
+        try:
+            zaber = ZaberAsciiStage(link, p.get("device", int, 1), p.get("axis", int, 1),
+                                    p.get("deg_per_step", float), clock=clock,
+                                    poll_interval_s=p.get("poll_interval_s", float, 0.02),
+                                    max_retries=p.get("max_retries", int, 2),
+                                    tolerance_steps=p.get("tolerance_steps", int, 0))
+            p.done()
+        except ValueError as exc:
+            link.close()
+            raise InputError(f"{source}: stage: {exc}") from None
+        except InputError:
+            link.close()
+            raise
+        return BuiltStage(zaber, zaber.close, lambda: int(zaber.retries), timeout)
+    if driver == "smc100":
+        from drivers.smc100 import Smc100Stage
+
+        url = p.get("url", str)
+        link = open_serial(url, baudrate=p.get("baudrate", int, 57600),
+                           timeout_s=p.get("timeout_s", float, 0.5), xonxoff=True,
+                           device="smc100")
+        try:
+            smc = Smc100Stage(link, p.get("address", int, 1), clock=clock,
+                              units_per_deg=p.get("units_per_deg", float, 1.0),
+                              tolerance_deg=p.get("tolerance_deg", float, 0.01),
+                              poll_interval_s=p.get("poll_interval_s", float, 0.02),
+                              max_retries=p.get("max_retries", int, 2))
+            p.done()
+        except ValueError as exc:
+            link.close()
+            raise InputError(f"{source}: stage: {exc}") from None
+        except InputError:
+            link.close()
+            raise
+        return BuiltStage(smc, smc.close, lambda: int(smc.retries), timeout)
+    if driver == "cia402":
+        from drivers.cia402 import Cia402Config, Cia402Stage
+
+        try:
+            config = Cia402Config(node_id=p.get("node_id", int),
+                                  counts_per_deg=p.get("counts_per_deg", float),
+                                  tolerance_deg=p.get("tolerance_deg", float, 0.01),
+                                  sdo_timeout_s=p.get("sdo_timeout_s", float, 0.3))
+            interface = p.get("interface", str, "socketcan")
+            channel = p.get("channel", str, "can0")
+            bitrate = p.get("bitrate", int, None)
+            p.done()
+        except ValueError as exc:
+            raise InputError(f"{source}: stage: {exc}") from None
+        cia = Cia402Stage.open(config, clock=clock, interface=interface, channel=channel,
+                               bitrate=bitrate)
+        return BuiltStage(cia, cia.close, lambda: int(cia.retries), timeout)
+    if driver == "manual":
+        from drivers.manual import ManualStage, ManualStageConfig
+
+        if operator is None:
+            raise InputError(f"{source}: stage.driver: manual needs an operator")
+        rest = {k: v for k, v in table.items() if k != "move_timeout_s"}
+        manual = ManualStage(operator, ManualStageConfig.from_mapping(rest,
+                                                                      source=f"{source}: stage"))
+        return BuiltStage(manual, manual.close, lambda: 0, timeout)
+    raise InputError(f"{source}: stage.driver: unknown driver {driver!r}")
+
+
+def build_channel(bus: Any, bus_number: int, address: int, clock: Clock) -> Ads1100:
+    """One ADS1100 channel on an open bus."""
+    return Ads1100(bus, address, clock, bus_number=bus_number)
