@@ -59,9 +59,15 @@ class AxisAnalysis:
         return None if any(p is None for p in points) else max(p for p in points if p)
 
     def to_dict(self, *, traces: bool = False) -> dict[str, Any]:
+        """DESIGN.md names; ``traces`` adds each run's convergence trace and its residuals
+        (m/s², in row order) for reports."""
         runs = []
         for run, f, c in zip(self.runs, self.fits, self.convergence, strict=True):
-            runs.append({"run": run, **f.to_dict(), "converged_at": c.converged_at})
+            entry = {"run": run, **f.to_dict(), "converged_at": c.converged_at}
+            if traces:
+                k = f.values["scale_mps2_per_code"]
+                entry["residuals_mps2"] = [float(r * k) for r in f.residuals_code]
+            runs.append(entry)
         conv: dict[str, Any] = {
             "converged_at": self.converged_at,
             "tolerance_u": self.convergence[0].tolerance_u,

@@ -132,6 +132,8 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
                 loo = leave_one_out(d.runs, analysis, opts)
                 checks += compensation_checks(name, loo, spec)
                 entry.update(_axis_entry(analysis, opts))
+                for run_entry, rd in zip(entry["runs"], d.runs, strict=True):
+                    run_entry["angle_deg"] = [float(x) for x in rd.angle_deg]
                 entry["compensation"]["leave_one_out"] = [c.to_dict() for c in loo]
         entry["checks"] = [c.to_dict() for c in checks]
         axes_out[name] = entry
@@ -190,7 +192,7 @@ def _clean(obj: Any) -> Any:
 
 
 def _axis_entry(a: AxisAnalysis, opts: FitOptions) -> dict[str, Any]:
-    d = a.to_dict()
+    d = a.to_dict(traces=True)
     pooled = a.pooled
     return _clean_doc({
         "runs": d["runs"],

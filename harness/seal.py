@@ -126,6 +126,7 @@ def write_atomic(path: Path, data: bytes) -> None:
     except OSError as exc:
         raise StorageError(f"{folder}: cannot write ({exc.strerror})") from None
     try:
+        os.fchmod(fd, 0o644)  # a quality record is read by others; mkstemp makes it 0600
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

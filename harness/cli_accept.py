@@ -1,0 +1,173 @@
+"""``harness accept`` (the main job, run through pytest with the plugin), ``harness verify``,
+``harness replay`` and ``harness report``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from harness.canonical import canonical_bytes
+from harness.errors import InputError
+from harness.journal import JournalError
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("accept", help="run the acceptance of a plate (the main job)",
+                       description="Step the table, read every unit, write sealed passports.")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", action="store_true", help="the built-in simulated station")
+    src.add_argument("--station", metavar="FILE", help="station configuration (TOML)")
+    p.add_argument("--unit", metavar="SERIAL", action="append", default=[],
+                   help="unit serial, in plate order (repeatable)")
+    p.add_argument("--runs", type=int, help="runs per unit (default: the station's, 4)")
+    p.add_argument("--reports-dir", metavar="DIR", help="output root")
+    p.add_argument("--lot", metavar="NAME", help="lot name (default: time stamped)")
+    p.add_argument("--resume", action="store_true", help="continue interrupted journals")
+    p.add_argument("--operator-script", metavar="FILE", help="answers to operator prompts")
+    p.add_argument("--sim-units", type=int, default=2, metavar="N", help="simulated units")
+    p.add_argument("--sim-seed", type=int, default=0, metavar="S", help="simulation seed")
+    p.add_argument("--sim-stage", default="zaber-ascii",
+                   help="zaber-ascii, smc100, cia402 or manual")
+    p.add_argument("--sim-faulty-unit", action="append", default=[], metavar="SERIAL",
+                   help="that simulated unit gets errors outside the limits")
+    p.add_argument("--sim-fault", action="append", default=[], metavar="NAME[@RUN:POSITION]",
+                   help="inject a simulator fault at that run and position (1-based)")
+    p.add_argument("--sim-time-scale", type=float, metavar="X",
+                   help="X station seconds per wall-clock second (default: as fast as possible)")
+    p.add_argument("-v", "--verbose", action="store_true", help="pytest's per-test output")
+    p.set_defaults(func=run_accept)
+
+    v = sub.add_parser("verify", help="check the seals of passports")
+    v.add_argument("passports", nargs="+", type=Path)
+    v.add_argument("--key-file", type=Path, help="station HMAC key (else HARNESS_STATION_KEY)")
+    v.set_defaults(func=run_verify)
+
+    r = sub.add_parser("replay", help="recompute a passport from its journal alone")
+    r.add_argument("journal", type=Path)
+    r.add_argument("-o", "--output", type=Path, help="write the (sealed) passport here")
+    r.set_defaults(func=run_replay)
+
+    h = sub.add_parser("report", help="HTML report of a passport, or a lot summary of several")
+    h.add_argument("passports", nargs="+", type=Path)
+    h.add_argument("-o", "--output", type=Path, required=True, help="HTML file to write")
+    h.set_defaults(func=run_report)
+
+
+def _pytest_args(args: argparse.Namespace) -> list[str]:
+    import suites
+
+    out = [str(Path(suites.__file__).resolve().parent), "-p", "no:cacheprovider",
+           "-o", "addopts=", "-q" if not args.verbose else "-v", "-rN"]
+    out += ["--sim"] if args.sim else ["--station", args.station]
+    for u in args.unit:
+        out += ["--unit", u]
+    for flag, value in (("--runs", args.runs), ("--reports-dir", args.reports_dir),
+                        ("--lot", args.lot), ("--operator-script", args.operator_script)):
+        if value is not None:
+            out += [flag, str(value)]
+    if args.resume:
+        out.append("--resume")
+    if args.sim:
+        out += ["--sim-units", str(args.sim_units), "--sim-seed", str(args.sim_seed),
+                "--sim-stage", args.sim_stage]
+        for u in args.sim_faulty_unit:
+            out += ["--sim-faulty-unit", u]
+        for f in args.sim_fault:
+            out += ["--sim-fault", f]
+        if args.sim_time_scale is not None:
+            out += ["--sim-time-scale", str(args.sim_time_scale)]
+    return out
+
+
+class _Collector:
+    """Receives the plugin's verdicts at the end of the in-process pytest session."""
+
+    def __init__(self) -> None:
+        self.verdicts: list[Any] = []
+        self.setup_error: str | None = None
+
+    def pytest_sessionfinish(self, session: Any) -> None:
+        from fixtures.plugin import RUN_KEY
+
+        run = session.config.stash.get(RUN_KEY, None)
+        if run is not None:
+            self.verdicts = list(run.verdicts)
+            self.setup_error = run.setup_error
+
+
+def run_accept(args: argparse.Namespace) -> int:
+    import pytest
+
+    if args.sim and args.reports_dir is None:
+        Path("reports").mkdir(exist_ok=True)
+    collector = _Collector()
+    code = pytest.main(_pytest_args(args), plugins=[collector])
+    verdicts = {v.verdict for v in collector.verdicts}
+    if not collector.verdicts:
+        why = collector.setup_error or f"pytest exited with {int(code)} before any verdict"
+        print(f"harness accept: {why}", file=sys.stderr)
+        return 2
+    if verdicts & {"ERROR", "INCOMPLETE"}:
+        return 2
+    if "FAIL" in verdicts:
+        return 1
+    return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    from harness.schema import validate_passport
+    from harness.seal import SealState, check_file, load_key
+
+    key = load_key(args.key_file)
+    worst = 0
+    for path in args.passports:
+        result = check_file(path, key)
+        state, message = result.state, result.message
+        if state is SealState.OK:
+            problem = validate_passport(json.loads(path.read_bytes()))
+            if problem is not None:
+                state, message = SealState.UNREADABLE, f"not a valid passport: {problem}"
+        label = {SealState.OK: "ok", SealState.ALTERED: "ALTERED",
+                 SealState.UNREADABLE: "UNREADABLE"}[state]
+        print(f"{path}: {label}: {message}")
+        worst = max(worst, {SealState.OK: 0, SealState.ALTERED: 1, SealState.UNREADABLE: 2}[state])
+    return worst
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from harness.accept import passport_for_journal
+    from harness.seal import seal, write_passport
+
+    try:
+        doc = passport_for_journal(args.journal)
+    except JournalError as exc:
+        raise InputError(f"journal does not verify: {exc}") from None
+    if args.output is not None:
+        write_passport(args.output, doc)
+        print(f"{args.output}: {doc['verdict']}")
+    else:
+        sys.stdout.write(canonical_bytes(seal(doc)).decode("utf-8") + "\n")
+    return 0
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from harness.report import lot_page, unit_page, write_text_atomic
+
+    docs = []
+    for path in args.passports:
+        try:
+            docs.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: cannot read a passport ({exc.__class__.__name__})"
+                             ) from None
+    try:
+        text = unit_page(docs[0]) if len(docs) == 1 else lot_page(docs, f"Lot {docs[0]['lot']}")
+    except (KeyError, TypeError) as exc:
+        raise InputError(f"not a passport: missing {exc}") from None
+    write_text_atomic(args.output, text)
+    print(args.output)
+    return 0
+

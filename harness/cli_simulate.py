@@ -1,0 +1,173 @@
+"""``harness simulate stage``: serve a simulated stage controller on a pseudo-terminal.
+
+    harness simulate stage --protocol zaber-ascii|smc100 [--time-scale X] [--fault SPEC]...
+
+The device path (e.g. ``/dev/pts/7``) is printed alone on the first line of stdout, so a
+script or a test can ``readline()`` it and open it with the real driver; the simulator serves
+until SIGINT or SIGTERM and then exits 0. Time runs at X station seconds per wall-clock second
+(default 1 = real time), so a driver using ``ScaledClock(X)`` sees consistent motion.
+
+Fault specs: ``NAME[,key=value...]``, persistent unless ``count=N`` is given, e.g.
+``--fault stall``, ``--fault flag,flag=FQ``, ``--fault drop,count=3``,
+``--fault slow,delay_s=0.5``. For zaber-ascii, the names are
+:data:`drivers.sim.zaber_sim.FAULTS`; for smc100, the simulator's ``FaultKind`` values.
+
+This module imports no driver at import time (only when a simulator is started), so the core
+stays hardware-free and the SMC100 simulator is needed only for ``--protocol smc100``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from types import FrameType
+from typing import Any
+
+from harness.errors import HarnessError, InputError
+
+PROTOCOLS = ("zaber-ascii", "smc100")
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
+    return value
+
+
+def register(sub: Any) -> None:
+    """Add the ``simulate`` sub-command to ``sub`` (an argparse sub-parsers action)."""
+    p: argparse.ArgumentParser = sub.add_parser(
+        "simulate", help="serve a simulated device on a pty",
+        description="Serve a simulated device on a pseudo-terminal for a driver to talk to.")
+    targets = p.add_subparsers(dest="target", required=True, metavar="DEVICE")
+    s: argparse.ArgumentParser = targets.add_parser(
+        "stage", help="a stage controller (Zaber ASCII or Newport SMC100)",
+        description="Serve a simulated stage controller on a pty: prints the device path on "
+                    "the first line of stdout, serves until SIGINT/SIGTERM, exits 0.")
+    s.add_argument("--protocol", choices=PROTOCOLS, default="zaber-ascii",
+                   help="controller protocol (default zaber-ascii)")
+    s.add_argument("--time-scale", type=_positive, default=1.0, metavar="X",
+                   help="station seconds per wall-clock second (default 1 = real time)")
+    s.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, NAME[,key=value...] (persistent unless count=N); "
+                        "repeatable")
+    s.add_argument("--address", type=int, default=1,
+                   help="device address (Zaber 1..99, SMC100 1..31; default 1)")
+    s.add_argument("--homed", action="store_true",
+                   help="zaber-ascii: start referenced (no homing needed)")
+    s.add_argument("--start-deg", type=float, default=0.0,
+                   help="true table angle at power on, degrees (default 0)")
+    s.set_defaults(func=run_stage)
+
+
+def build_stage_simulator(protocol: str, clock: Any, world: Any, *, address: int = 1,
+                          homed: bool = False, start_deg: float = 0.0,
+                          faults: Sequence[str] = ()) -> Any:
+    """A stage simulator (a LineDevice) for ``protocol`` on ``clock``/``world``, with the
+    fault specs armed. Raises InputError for a bad address or fault spec."""
+    try:
+        if protocol == "zaber-ascii":
+            from drivers.sim.zaber_sim import ZaberSimulator, parse_fault
+
+            sim: Any = ZaberSimulator(clock, world, device=address, homed=homed,
+                                      power_on_deg=start_deg)
+            for spec in faults:
+                sim.inject(parse_fault(spec, default_count=None))
+            return sim
+        if protocol == "smc100":
+            try:
+                from drivers.sim import smc100_sim
+            except ImportError as exc:
+                raise InputError(f"simulate stage: the smc100 simulator is not available "
+                                 f"({exc})") from None
+            if start_deg:
+                sim = smc100_sim.Smc100Simulator(clock, world=world, address=address,
+                                                 start_deg=start_deg)
+            else:
+                sim = smc100_sim.Smc100Simulator(clock, world=world, address=address)
+            for spec in faults:
+                sim.inject(_smc100_fault(smc100_sim, spec))
+            return sim
+    except ValueError as exc:
+        raise InputError(f"simulate stage: {exc}") from None
+    raise InputError(f"simulate stage: unknown protocol {protocol!r}; expected one of "
+                     f"{', '.join(PROTOCOLS)}")
+
+
+def _smc100_fault(module: Any, spec: str) -> Any:
+    """``NAME[,key=value...]`` → the SMC100 simulator's ``Fault`` (persistent by default)."""
+    name, *pairs = [p.strip() for p in spec.split(",")]
+    try:
+        kind = module.FaultKind(name)
+    except ValueError:
+        names = ", ".join(k.value for k in module.FaultKind)
+        raise ValueError(f"fault {name!r}: expected one of {names}") from None
+    kwargs: dict[str, Any] = {"count": None}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise ValueError(f"fault option {pair!r}: expected key=value")
+        if key == "count":
+            kwargs[key] = None if value in ("inf", "persistent") else int(value)
+        elif key in ("delay_s", "fraction"):
+            kwargs[key] = float(value)
+        elif key == "command":
+            kwargs[key] = value.upper()
+        else:
+            raise ValueError(f"fault option {key!r}: expected count, delay_s, fraction or "
+                             "command")
+    return module.Fault(kind, **kwargs)
+
+
+def run_stage(args: argparse.Namespace) -> int:
+    from drivers.base import ScaledClock
+    from drivers.sim.serial_transport import PtyServer
+    from drivers.sim.world import World
+
+    clock = ScaledClock(args.time_scale)
+    world = World(clock)
+    sim = build_stage_simulator(args.protocol, clock, world, address=args.address,
+                                homed=args.homed, start_deg=args.start_deg, faults=args.fault)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with PtyServer(sim) as server:
+            print(server.port, flush=True)
+            print(f"harness simulate: {args.protocol} stage on {server.port} at time scale "
+                  f"{args.time_scale:g}; SIGINT or SIGTERM stops it", file=sys.stderr,
+                  flush=True)
+            while not stop.wait(0.2):  # a timed wait: signal handlers run between waits
+                pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m harness.cli_simulate stage ...``: the sub-command on its own (the same as
+    ``harness simulate stage ...`` once it is wired into :mod:`harness.cli`)."""
+    parser = argparse.ArgumentParser(prog="harness")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["simulate", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        code: int = args.func(args)
+    except HarnessError as exc:
+        print(f"harness simulate: {exc}", file=sys.stderr)
+        return exc.exit_code
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
