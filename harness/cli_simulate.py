@@ -9,8 +9,8 @@ until SIGINT or SIGTERM and then exits 0. Time runs at X station seconds per wal
 
 Fault specs: ``NAME[,key=value...]``, persistent unless ``count=N`` is given, e.g.
 ``--fault stall``, ``--fault flag,flag=FQ``, ``--fault drop,count=3``,
-``--fault slow,delay_s=0.5``. For zaber-ascii, the names are
-:data:`drivers.sim.zaber_sim.FAULTS`; for smc100, the simulator's ``FaultKind`` values.
+``--fault slow,delay_s=0.5``, parsed by the simulator's own ``parse_fault``
+(:data:`drivers.sim.zaber_sim.FAULTS`; the SMC100 simulator's ``FaultKind`` values).
 
 This module imports no driver at import time (only when a simulator is started), so the core
 stays hardware-free and the SMC100 simulator is needed only for ``--protocol smc100``.
@@ -85,7 +85,7 @@ def build_stage_simulator(protocol: str, clock: Any, world: Any, *, address: int
             try:
                 from drivers.sim import smc100_sim
             except ImportError as exc:
-                raise InputError(f"simulate stage: the smc100 simulator is not available "
+                raise InputError(f"the smc100 simulator is not available "
                                  f"({exc})") from None
             if start_deg:
                 sim = smc100_sim.Smc100Simulator(clock, world=world, address=address,
@@ -93,37 +93,12 @@ def build_stage_simulator(protocol: str, clock: Any, world: Any, *, address: int
             else:
                 sim = smc100_sim.Smc100Simulator(clock, world=world, address=address)
             for spec in faults:
-                sim.inject(_smc100_fault(smc100_sim, spec))
+                sim.inject(smc100_sim.parse_fault(spec, default_count=None))
             return sim
     except ValueError as exc:
-        raise InputError(f"simulate stage: {exc}") from None
-    raise InputError(f"simulate stage: unknown protocol {protocol!r}; expected one of "
+        raise InputError(str(exc)) from None
+    raise InputError(f"unknown stage protocol {protocol!r}; expected one of "
                      f"{', '.join(PROTOCOLS)}")
-
-
-def _smc100_fault(module: Any, spec: str) -> Any:
-    """``NAME[,key=value...]`` → the SMC100 simulator's ``Fault`` (persistent by default)."""
-    name, *pairs = [p.strip() for p in spec.split(",")]
-    try:
-        kind = module.FaultKind(name)
-    except ValueError:
-        names = ", ".join(k.value for k in module.FaultKind)
-        raise ValueError(f"fault {name!r}: expected one of {names}") from None
-    kwargs: dict[str, Any] = {"count": None}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep:
-            raise ValueError(f"fault option {pair!r}: expected key=value")
-        if key == "count":
-            kwargs[key] = None if value in ("inf", "persistent") else int(value)
-        elif key in ("delay_s", "fraction"):
-            kwargs[key] = float(value)
-        elif key == "command":
-            kwargs[key] = value.upper()
-        else:
-            raise ValueError(f"fault option {key!r}: expected count, delay_s, fraction or "
-                             "command")
-    return module.Fault(kind, **kwargs)
 
 
 def run_stage(args: argparse.Namespace) -> int:

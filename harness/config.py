@@ -51,7 +51,8 @@ class _Table:
         self.used: set[str] = set()
 
     def _name(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
+        shown = key if key.isprintable() else repr(key)  # an unknown key may hold a newline
+        return f"{self.where}.{shown}" if self.where else shown
 
     def fail(self, key: str, what: str) -> InputError:
         return InputError(f"{self.source}: {self._name(key)}: {what}")
@@ -126,7 +127,7 @@ def _load_toml(path: Path, what: str) -> tuple[dict[str, Any], bytes]:
         return tomllib.loads(data.decode("utf-8")), data
     except UnicodeDecodeError:
         raise InputError(f"{path}: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer beyond int's digit limit
         raise InputError(f"{path}: not valid TOML ({exc})") from None
 
 
@@ -301,9 +302,10 @@ def _plan(t: _Table) -> PlanConfig:
         step = t.number("step_deg", 4.0 if kind == "full-circle" else 1.0, positive=True)
         if stop <= start:
             raise t.fail("stop_deg", f"expected more than start_deg ({start})")
-        count = math.floor((stop - start) / step + 1e-9) + 1
-        if count > 100000:
+        ratio = (stop - start) / step  # inf for a subnormal step: check before floor()
+        if not ratio + 1e-9 < 100000:
             raise t.fail("step_deg", "too many positions")
+        count = math.floor(ratio + 1e-9) + 1
         angles = [start + i * step for i in range(count)]
         if kind == "full-circle" and math.isclose(angles[-1] - start, 360.0):
             angles.pop()  # 360° is 0° again
@@ -334,7 +336,7 @@ def _axis(t: _Table, mountings: tuple[str, ...]) -> AxisConfig:
         phase = {m: pt.number(m, 0.0, lo=-360.0, hi=360.0) for m in mountings}
         pt.done()
     else:
-        value = t.number("phase_deg", lo=-360.0, hi=360.0)
+        value = t.number("phase_deg", 0.0, lo=-360.0, hi=360.0)
         phase = dict.fromkeys(mountings, value)
     t.done()
     return AxisConfig(name, address, rate, pga, vdd, sens, phase)
@@ -343,7 +345,7 @@ def _axis(t: _Table, mountings: tuple[str, ...]) -> AxisConfig:
 def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
                   ) -> StationConfig:
     top = _Table(source, "", dict(data))
-    station_id = check_name("station_id", top.string("station_id"))
+    station_id = check_name(f"{source}: station_id", top.string("station_id"))
     grav = top.table("gravity", {})
     if grav.has("g_mps2") and (grav.has("latitude_deg") or grav.has("height_m")):
         raise grav.fail("g_mps2", "give either g_mps2 or latitude_deg/height_m, not both")
@@ -353,6 +355,8 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
         g = normal_gravity_mps2(lat, h)
         g_source = f"normal gravity at {lat}° latitude, {h} m"
     else:
+        if grav.has("height_m"):
+            raise grav.fail("height_m", "needs latitude_deg")
         g = grav.number("g_mps2", STANDARD_GRAVITY_MPS2, lo=9.7, hi=9.9)
         g_source = "given" if grav.has("g_mps2") else "standard gravity"
     grav.done()
@@ -381,7 +385,7 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
     for i, st in enumerate(top.tables("slot")):
         unit = st.raw("unit", None)
         if unit is not None:
-            unit = check_name(f"{st.where}.unit", unit)
+            unit = check_name(f"{source}: {st.where}.unit", unit)
         bus = st.integer("bus", default_bus, lo=0, hi=255)
         axes = tuple(_axis(a, tuple(dict.fromkeys(mountings))) for a in st.tables("axis"))
         names = [a.name for a in axes]
@@ -403,6 +407,9 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
     key = top.raw("key_file", None)
     if key is not None and (not isinstance(key, str) or not key):
         raise top.fail("key_file", "expected a path string")
+    for name, value in (("product_spec", spec), ("reports_dir", reports), ("key_file", key)):
+        if value is not None and "\x00" in value:  # Path.resolve() raises ValueError on NUL
+            raise top.fail(name, "expected a path without NUL characters")
     top.done()
     return StationConfig(
         station_id=station_id, g_mps2=g, g_source=g_source, stage=stage, slots=tuple(slots),

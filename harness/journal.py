@@ -85,7 +85,7 @@ def _check_record(path: str, line: int, rec: Any, seq: int, prev: str) -> None:
         raise JournalError(path, line, "first record must be 'start'")
     if seq > 0 and kind == "start":
         raise JournalError(path, line, "a second 'start' record")
-    if kind == "end" and rec["status"] not in END_STATUSES:
+    if kind == "end" and (not isinstance(rec["status"], str) or rec["status"] not in END_STATUSES):
         raise JournalError(path, line, f"end status {rec['status']!r}")
 
 
@@ -113,10 +113,14 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
             raise JournalError(name, i, "records after the 'end' record")
         try:
             rec = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (ValueError, RecursionError) as exc:  # also over-long integers, deep nesting
             raise JournalError(name, i, f"not JSON ({exc.__class__.__name__})") from None
         _check_record(name, i, rec, len(records), prev)
-        if canonical_bytes(rec) != raw:
+        try:
+            canonical = canonical_bytes(rec)
+        except ValueError:  # NaN or Infinity: json.loads takes them, JSON has none
+            canonical = b""
+        if canonical != raw:
             raise JournalError(name, i, "not in canonical form (edited?)")
         prev = sha256_hex(raw)
         ended = rec["type"] == "end"

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import html
 import io
+import multiprocessing
+import os
+import sys
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +171,16 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str) -> str:
                          f"<td class='l'>{html.escape(str(d['verdict_reason']))}</td></tr>")
     parts.append("</table></body></html>")
     return "\n".join(parts)
+
+
+def render_pages(docs: Sequence[dict[str, Any]]) -> list[str]:
+    """Unit pages for several passports, on every core (plot rendering dominates the cost)."""
+    workers = min(len(docs), os.cpu_count() or 1)
+    if workers < 2:
+        return [unit_page(d) for d in docs]
+    context = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        return list(pool.map(unit_page, docs))
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -41,7 +41,10 @@ def load_key(path: Path | None = None, *, env: dict[str, str] | None = None) -> 
         if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
             raise InputError(f"station key file {path}: readable by others "
                              f"(mode {stat.S_IMODE(st.st_mode):03o}); chmod 600 it")
-        key = path.read_bytes().strip()
+        try:
+            key = path.read_bytes().strip()
+        except OSError as exc:  # e.g. a folder
+            raise InputError(f"station key file {path}: cannot read ({exc.strerror})") from None
         if len(key) < 16:
             raise InputError(f"station key file {path}: key shorter than 16 bytes")
         return key
@@ -84,17 +87,19 @@ def check_seal(document: Any, key: bytes | None = None) -> SealCheck:
     body = {k: v for k, v in document.items() if k != "seal"}
     try:
         raw = canonical_bytes(body)
-    except ValueError:
+    except (ValueError, TypeError, RecursionError):
         return SealCheck(SealState.ALTERED, "content is not canonical JSON")
     if s.get("algorithm") != "sha256" or not isinstance(s.get("sha256"), str):
         return SealCheck(SealState.ALTERED, "seal has no sha256")
-    if not hmac.compare_digest(s["sha256"], sha256_hex(raw)):
+    # compare bytes: compare_digest raises TypeError on str with non-ASCII characters
+    if not hmac.compare_digest(s["sha256"].encode(), sha256_hex(raw).encode()):
         return SealCheck(SealState.ALTERED, "sha256 does not match the content")
     if key is not None:
         mac = s.get("hmac_sha256")
         if not isinstance(mac, str):
             return SealCheck(SealState.ALTERED, "no HMAC, but the station has a key")
-        if not hmac.compare_digest(mac, hmac.new(key, raw, hashlib.sha256).hexdigest()):
+        if not hmac.compare_digest(mac.encode(),
+                                   hmac.new(key, raw, hashlib.sha256).hexdigest().encode()):
             return SealCheck(SealState.ALTERED, "HMAC does not match (resealed without the key?)")
         return SealCheck(SealState.OK, "sha256 and HMAC hold")
     return SealCheck(SealState.OK, "sha256 holds")
@@ -109,11 +114,16 @@ def check_file(path: Path, key: bytes | None = None) -> SealCheck:
         return SealCheck(SealState.UNREADABLE, f"cannot read ({exc.strerror})")
     try:
         doc = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError):
+    except (ValueError, RecursionError):  # bad UTF-8/JSON, over-long integers, deep nesting
         return SealCheck(SealState.UNREADABLE, "not JSON")
     result = check_seal(doc, key)
-    if result.state is SealState.OK and data != canonical_bytes(doc) + b"\n":
-        return SealCheck(SealState.ALTERED, "file differs from its canonical form")
+    if result.state is SealState.OK:
+        try:
+            canonical = canonical_bytes(doc)
+        except ValueError:  # NaN/Infinity inside the seal itself
+            return SealCheck(SealState.ALTERED, "seal is not canonical JSON")
+        if data != canonical + b"\n":
+            return SealCheck(SealState.ALTERED, "file differs from its canonical form")
     return result
 
 
