@@ -30,6 +30,17 @@ STAGE_DRIVERS: tuple[str, ...] = ("zaber-ascii", "smc100", "cia402", "manual")
 PLAN_KINDS: tuple[str, ...] = ("sweep", "up-down", "full-circle", "list")
 
 
+def _finite(v: Any) -> float | None:
+    """``v`` as a finite float, or None (bools, non-numbers, NaN/inf, ints beyond float)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:  # a TOML integer literal with hundreds of digits
+        return None
+    return f if math.isfinite(f) else None
+
+
 def check_name(kind: str, value: object) -> str:
     """A unit serial or lot name, checked before anything touches the disk."""
     if not isinstance(value, str) or not NAME_PATTERN.fullmatch(value) or not value.isascii():
@@ -77,13 +88,14 @@ class _Table:
     def number(self, key: str, default: Any = ..., *, lo: float | None = None,
                hi: float | None = None, positive: bool = False) -> float:
         v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        f = _finite(v)
+        if f is None:
             raise self.fail(key, f"expected a finite number, got {v!r}")
-        if positive and not v > 0:
+        if positive and not f > 0:
             raise self.fail(key, f"expected a positive number, got {v!r}")
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
+        if (lo is not None and f < lo) or (hi is not None and f > hi):
             raise self.fail(key, f"expected a number in [{lo}, {hi}], got {v!r}")
-        return float(v)
+        return f
 
     def integer(self, key: str, default: Any = ..., *, lo: int | None = None,
                 hi: int | None = None) -> int:
@@ -292,9 +304,10 @@ def _plan(t: _Table) -> PlanConfig:
             raise t.fail("angles_deg", "expected a list of at least 3 angles")
         angles = []
         for i, a in enumerate(raw):
-            if isinstance(a, bool) or not isinstance(a, int | float) or not math.isfinite(a):
+            f = _finite(a)
+            if f is None:
                 raise t.fail(f"angles_deg[{i}]", f"expected a finite number, got {a!r}")
-            angles.append(float(a))
+            angles.append(f)
     else:
         default_stop = 360.0 if kind == "full-circle" else 90.0
         start = t.number("start_deg", 0.0, lo=-360.0, hi=360.0)

@@ -4,7 +4,8 @@ Every line is canonical JSON carrying ``seq`` (0, 1, 2, …) and ``prev`` (SHA-2
 previous line's bytes; 64 zeros on the first line), so a truncated, reordered or edited
 journal is detected at the first line where the chain or the schema breaks. The first record
 is ``start`` (station, unit, software, config hashes); the last of a finished run is ``end``.
-A journal without an ``end`` record is an interrupted run.
+A journal without an ``end`` record is an interrupted run (killed); one whose last ``end`` says
+"aborted" or "error" may be continued: a ``resume`` event follows it, then the missing runs.
 """
 
 from __future__ import annotations
@@ -107,10 +108,10 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
     body = lines[:-1]
     records: list[dict[str, Any]] = []
     prev = GENESIS
-    ended = False
+    ended: str | None = None
     for i, raw in enumerate(body, start=1):
-        if ended:
-            raise JournalError(name, i, "records after the 'end' record")
+        if ended == "complete":
+            raise JournalError(name, i, "records after the 'end' record of a complete run")
         try:
             rec = json.loads(raw.decode("utf-8"))
         except (ValueError, RecursionError) as exc:  # also over-long integers, deep nesting
@@ -122,8 +123,10 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
             canonical = b""
         if canonical != raw:
             raise JournalError(name, i, "not in canonical form (edited?)")
+        if ended and not (rec["type"] == "event" and rec.get("kind") == "resume"):
+            raise JournalError(name, i, "after an aborted run only a 'resume' event may follow")
         prev = sha256_hex(raw)
-        ended = rec["type"] == "end"
+        ended = rec["status"] if rec["type"] == "end" else None
         records.append({k: v for k, v in rec.items() if k not in ("seq", "prev")})
     if not records:
         raise JournalError(name, 1, "empty journal")
@@ -153,9 +156,9 @@ class JournalWriter:
     def resume(cls, path: Path) -> tuple[JournalWriter, Journal]:
         """Reopen an interrupted journal for appending, cutting a torn last line."""
         journal = read_journal(path, allow_torn_tail=True)
-        if journal.end is not None:
+        if journal.end is not None and journal.end["status"] == "complete":
             raise JournalError(str(path), len(journal.records),
-                               f"run already ended ({journal.end['status']}); nothing to resume")
+                               "the run is complete; nothing to resume")
         data = path.read_bytes()
         keep = data.rfind(b"\n") + 1
         if keep != len(data):

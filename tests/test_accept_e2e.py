@@ -148,3 +148,42 @@ def test_accept_works_from_any_directory(tmp_path: Path) -> None:
                           capture_output=True, text=True, check=False, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (tmp_path / "reports" / "CWD" / "SIM-0001.passport.json").exists()
+
+
+def test_resume_finishes_an_aborted_unit_with_the_uninterrupted_numbers(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out = accept(capsys, tmp_path, "R1", "--sim-units", "1", "--sim-seed", "3",
+                       "--sim-fault", "interrupt@3:40")
+    assert code == 2, out
+    assert passports(tmp_path, "R1")["SIM-0001"]["verdict"] == "INCOMPLETE"
+    code, out = accept(capsys, tmp_path, "R1", "--sim-units", "1", "--sim-seed", "3", "--resume")
+    assert code == 0, out
+    resumed = passports(tmp_path, "R1")["SIM-0001"]
+    code, out = accept(capsys, tmp_path, "R2", "--sim-units", "1", "--sim-seed", "3")
+    assert code == 0, out
+    straight = passports(tmp_path, "R2")["SIM-0001"]
+    assert resumed["verdict"] == "PASS"
+    for axis in ("X", "Y"):
+        assert resumed["axes"][axis]["pooled"] == straight["axes"][axis]["pooled"]  # type: ignore[index]
+    journal = (tmp_path / "R1" / "SIM-0001.journal.jsonl").read_text().splitlines()
+    kinds = [json.loads(line)["type"] for line in journal]
+    # runs 1 and 2 were measured once: the resume repeated only the interrupted run 3
+    assert kinds.count("run_end") == 4
+    assert kinds.count("run_start") == 5
+    code, out = accept(capsys, tmp_path, "R1", "--sim-units", "1", "--sim-seed", "3", "--resume")
+    assert code == 2 and "complete" in out
+
+
+def test_pytest_suites_records_unit_verdict_and_passport_in_junit(tmp_path: Path) -> None:
+    suites = Path(__file__).resolve().parent.parent / "suites"
+    xml = tmp_path / "junit.xml"
+    proc = subprocess.run([sys.executable, "-m", "pytest", str(suites), "--sim", "--sim-units",
+                           "1", "--reports-dir", str(tmp_path), "--lot", "J1", "-p",
+                           "no:cacheprovider", f"--junitxml={xml}", "-q"],
+                          capture_output=True, text=True, check=False, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "SIM-0001  PASS" in proc.stdout
+    text = xml.read_text()
+    assert '<property name="unit" value="SIM-0001"' in text
+    assert '<property name="verdict SIM-0001" value="PASS"' in text
+    assert 'name="passport SIM-0001"' in text and "SIM-0001.passport.json" in text
