@@ -15,9 +15,12 @@ property of the link); waits for motion are in station time on the :class:`~driv
 Reply matching (the documented choice for late replies): a line whose id, device or axis
 differs from the command's — typically the late reply to an earlier command that timed out — is
 *discarded*, and reading goes on until the reply deadline (the port timeout, counted from the
-send); then :class:`~drivers.errors.DeviceNotAnswering`. A late reply is therefore never taken
-as the answer to a newer command. A line without its terminator within the port timeout is a
-partial reply: DeviceNotAnswering. A bad LRC or a garbled line: ProtocolError.
+send); then :class:`~drivers.errors.DeviceNotAnswering`. An id whose reply did not come is
+kept out of use for ``late_reply_horizon_s`` (wall clock), so a late reply is never taken as
+the answer to a newer command, even after the 100 ids have wrapped around (a reply later than
+the horizon — at least 2 s, by default 20 port timeouts — could in principle still collide).
+A line without its terminator within the port timeout (and no more bytes waiting) is a partial
+reply: DeviceNotAnswering. A bad LRC or a garbled line: ProtocolError.
 
 Retries (bounded by ``max_retries``, counted in :attr:`ZaberAsciiStage.retries`): idempotent
 queries (status poll, ``get``, ``warnings``, ``stop``) are resent with a new id after a lost,
@@ -65,6 +68,7 @@ DEFAULT_BAUDRATE = 115200
 _PROTOCOL_REJECTS = frozenset({"BADCOMMAND", "BADAXIS", "DEVICEONLY", "BADMESSAGEID"})
 _NO_REFERENCE = frozenset({"WR", "WH"})
 _WR_RANK = flag_priority("WR")
+_MAX_LINE = 4096  # bytes; far beyond any reply of this driver's commands
 
 Traffic = Callable[[str, bytes], None]
 
@@ -120,6 +124,12 @@ class ZaberAsciiStage(Positioner):
         self._on_traffic = on_traffic
         self.name = f"{self.kind} {getattr(link, 'port', None) or '?'} {device}/{axis}"
         self._next_id = 0
+        # Ids whose reply did not come (wall time of the timeout): a late reply may still
+        # arrive, so they are not reused for late_reply_horizon_s; a late reply can then
+        # never match a newer command, even after the 0..99 ids have wrapped around.
+        self._outstanding: dict[int, float] = {}
+        #: Wall seconds an unanswered id stays out of use.
+        self.late_reply_horizon_s = max(2.0, 20.0 * float(link.timeout))
         self._referenced = False
         self._target_steps: int | None = None
         #: Resends and re-queries after a lost, partial or garbled reply (for the journal).
@@ -263,10 +273,19 @@ class ZaberAsciiStage(Positioner):
         ``data`` (the device answers in order). Not retried."""
         ax = self.axis if axis is None else axis
         first = self._send(data, ax)
-        reply = self._check(self._receive(first, ax, data), data)
+        try:
+            reply = self._receive(first, ax, data)
+        except (DeviceNotAnswering, ProtocolError):
+            self._unanswered(first)
+            raise
+        self._check(reply, data)
         infos = list(self.last_info)
         sync = self._send("", ax)
-        self._receive(sync, ax, "", also_info_of=first, collect=infos)
+        try:
+            self._receive(sync, ax, "", also_info_of=first, collect=infos)
+        except (DeviceNotAnswering, ProtocolError):
+            self._unanswered(sync)
+            raise
         self.last_info = tuple(infos)
         return reply, self.last_info
 
@@ -280,8 +299,7 @@ class ZaberAsciiStage(Positioner):
         return float(self._link.timeout)
 
     def _send(self, data: str, axis: int) -> int:
-        message_id = self._next_id
-        self._next_id = (message_id + 1) % (MAX_MESSAGE_ID + 1)
+        message_id = self._new_id()
         raw = encode_command(self.device, axis, data, message_id=message_id, checksum=True)
         self._trace("tx", raw)
         try:
@@ -292,14 +310,41 @@ class ZaberAsciiStage(Positioner):
             raise DeviceNotAnswering(self.name, f"writing {data!r} failed: {exc}") from None
         return message_id
 
+    def _new_id(self) -> int:
+        now = time.monotonic()
+        for mid, t in list(self._outstanding.items()):
+            if now - t > self.late_reply_horizon_s:
+                del self._outstanding[mid]
+        for _ in range(MAX_MESSAGE_ID + 1):
+            mid = self._next_id
+            self._next_id = (mid + 1) % (MAX_MESSAGE_ID + 1)
+            if mid not in self._outstanding:
+                return mid
+        oldest = min(self._outstanding, key=lambda k: self._outstanding[k])
+        del self._outstanding[oldest]  # every id is out: reuse the one waited for longest
+        return oldest
+
+    def _unanswered(self, message_id: int) -> None:
+        self._outstanding[message_id] = time.monotonic()
+        self._discard_input()
+
     def _readline(self, what: str) -> bytes:
         try:
             raw: bytes = self._link.read_until(b"\n")
+            # read_until's timeout covers the whole line; if this process was descheduled
+            # while the bytes were already there, the rest is waiting: read on rather than
+            # call a complete reply partial. Bounded, for a device that never ends a line.
+            while (not raw.endswith(b"\n") and len(raw) < _MAX_LINE
+                   and self._pending() > 0):
+                raw += self._link.read_until(b"\n")
         except (serial.SerialException, OSError) as exc:
             raise DeviceNotAnswering(self.name, f"reading the reply to {what!r} failed: "
                                      f"{exc}") from None
         if raw:
             self._trace("rx", raw)
+        if len(raw) >= _MAX_LINE and not raw.endswith(b"\n"):
+            raise ProtocolError(self.name, f"reply to {what!r} longer than {_MAX_LINE} "
+                                "bytes without a terminator")
         if not raw.endswith(b"\n"):
             # pyserial's read_until returns what it has at the timeout, without raising.
             if raw:
@@ -308,6 +353,13 @@ class ZaberAsciiStage(Positioner):
             raise DeviceNotAnswering(self.name,
                                      f"no reply to {what!r} within {self._timeout_s()} s")
         return raw
+
+    def _pending(self) -> int:
+        """Bytes waiting in the input buffer (0 where the port cannot tell)."""
+        try:
+            return int(self._link.in_waiting)
+        except (serial.SerialException, OSError, AttributeError):
+            return 0
 
     def _receive(self, message_id: int, axis: int, what: str, *,
                  also_info_of: int | None = None, collect: list[str] | None = None) -> Response:
@@ -334,6 +386,8 @@ class ZaberAsciiStage(Positioner):
                     return msg
                 else:
                     self.discarded_lines += 1  # a late reply to an earlier command
+                    if ours and msg.message_id is not None:
+                        self._outstanding.pop(msg.message_id, None)  # it came: id free again
             if time.monotonic() > deadline:
                 raise DeviceNotAnswering(self.name, f"no reply with id {message_id} to {what!r}"
                                          f" within {self._timeout_s()} s")
@@ -358,7 +412,7 @@ class ZaberAsciiStage(Positioner):
             try:
                 return self._receive(message_id, ax, data)
             except (DeviceNotAnswering, ProtocolError):
-                self._discard_input()
+                self._unanswered(message_id)
                 if attempt + 1 >= attempts:
                     raise
                 self.retries += 1
@@ -371,7 +425,7 @@ class ZaberAsciiStage(Positioner):
         try:
             reply = self._receive(message_id, self.axis, data)
         except (DeviceNotAnswering, ProtocolError) as exc:
-            self._discard_input()
+            self._unanswered(message_id)
             error: DeviceError = exc
             for _ in range(self.max_retries):
                 self.retries += 1
@@ -385,7 +439,7 @@ class ZaberAsciiStage(Positioner):
                     reply = self._receive(message_id, self.axis, data)
                     break
                 except (DeviceNotAnswering, ProtocolError) as again:
-                    self._discard_input()
+                    self._unanswered(message_id)
                     error = again
             else:
                 raise error from None

@@ -104,7 +104,7 @@ def test_sigint_also_stops_it_cleanly() -> None:
 
 def test_smc100_is_served_when_its_simulator_exists() -> None:
     pytest.importorskip("drivers.sim.smc100_sim")
-    proc, port = _start("--protocol", "smc100", "--time-scale", "10")
+    proc, port = _start("--protocol", "smc100", "--time-scale", "10", "--fault", "stall,count=1")
     try:
         assert port.startswith("/dev/")
         proc.send_signal(signal.SIGTERM)

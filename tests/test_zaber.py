@@ -11,15 +11,25 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from drivers.base import Positioner, StageStatus, VirtualClock
 from drivers.errors import DeviceFault, DeviceNotAnswering, ProtocolError
 from drivers.sim.serial_transport import REGISTRY, PtyServer, Reply
+from drivers.sim.stage_motion import StageMotion
 from drivers.sim.world import World
 from drivers.sim.zaber_sim import FAULTS, FaultSpec, ZaberSimulator, parse_fault
 from drivers.transport import open_serial
 from drivers.zaber import ZaberAsciiStage
-from drivers.zaber_codec import Info, Response, encode_command, encode_line, parse_line
+from drivers.zaber_codec import (
+    Info,
+    Response,
+    encode_command,
+    encode_line,
+    parse_command,
+    parse_line,
+)
 
 TIMEOUT_S = 0.05  # per-reply serial timeout in the fault tests (wall clock)
 SPEED, ACCEL, SETTLE = 30.0, 120.0, 0.05  # the simulator's defaults: deg/s, deg/s², s
@@ -641,3 +651,120 @@ class TestPtySmoke:
             stage.position()  # a stalled stage's counter is not trusted until cleared
         assert stage.clear_warnings() == {"FS"}
         assert stage.position() == pytest.approx(10.0, abs=sim.deg_per_step)
+
+
+# -- the reusable motion model ----------------------------------------------------------------
+
+
+def test_motion_trapezoid_triangle_and_constant_velocity() -> None:
+    clock = VirtualClock()
+    m = StageMotion(clock, speed_deg_s=30.0, accel_deg_s2=120.0, settle_s=0.05)
+    traj = m.move_to(90.0)
+    assert traj.t_stop_s == pytest.approx(90 / 30 + 30 / 120)
+    assert traj.t_idle_s == pytest.approx(traj.t_stop_s + 0.05)
+    assert m.position_at(0.125) == pytest.approx(0.5 * 120 * 0.125**2)
+    assert m.state(traj.t_stop_s).busy and not m.state(traj.t_stop_s).moving
+    assert m.state(traj.t_idle_s).position_deg == 90.0 and not m.state(traj.t_idle_s).busy
+    clock.advance(10.0)
+    short = m.move_to(91.0)  # too short to reach the cruise speed: a triangle, 2·sqrt(d/a)
+    assert short.t_stop_s - clock.now() == pytest.approx(2 * (1.0 / 120) ** 0.5)
+    m2 = StageMotion(clock, speed_deg_s=30.0)
+    assert m2.move_to(-60.0).t_stop_s - clock.now() == pytest.approx(2.0)
+
+
+def test_motion_replans_from_the_current_velocity_and_stops_with_deceleration() -> None:
+    clock = VirtualClock()
+    m = StageMotion(clock, speed_deg_s=30.0, accel_deg_s2=120.0)
+    m.move_to(90.0)
+    clock.advance(1.0)  # cruising at +30 deg/s
+    back = m.move_to(0.0)  # brake (0.25 s, 3.75°), turn round, come back
+    assert back.phases[0].a_deg_s2 == -120.0 and back.end_deg == 0.0
+    assert max(back.position_at(clock.now() + t / 100) for t in range(100)) == pytest.approx(
+        26.25 + 3.75)
+    clock.advance(0.8)  # cruising back at -30 deg/s
+    v = m.state().velocity_deg_s
+    assert v == pytest.approx(-30.0)
+    stop = m.stop()
+    assert stop.ended_short == "stop"
+    assert stop.end_deg == pytest.approx(m.position_deg() + v * abs(v) / 240)
+    m.halt()  # during a decelerating stop: dead stop now
+    assert not m.state().moving
+
+
+def test_motion_limits_and_stalls_cut_the_move_dead() -> None:
+    clock = VirtualClock()
+    m = StageMotion(clock, speed_deg_s=30.0, accel_deg_s2=120.0, settle_s=0.05,
+                    limits_deg=(-10.0, 10.0))
+    cut = m.move_to(20.0)
+    assert (cut.end_deg, cut.ended_short, cut.t_idle_s) == (10.0, "limit", cut.t_stop_s)
+    clock.advance(5.0)
+    assert m.state().ended_short == "limit" and m.position_deg() == 10.0
+    stall = m.move_to(-10.0, stall_at_deg=2.0, stall_reason="limit_switch")
+    assert (stall.end_deg, stall.ended_short) == (2.0, "limit_switch")
+    with pytest.raises(ValueError):
+        StageMotion(clock, speed_deg_s=0.0)
+    with pytest.raises(ValueError):
+        m.limits_deg = (1.0, -1.0)
+
+
+@given(st.lists(st.tuples(st.sampled_from(["move", "stop", "halt"]),
+                          st.floats(-200.0, 200.0), st.floats(0.0, 3.0)), max_size=12),
+       st.one_of(st.none(), st.floats(10.0, 500.0)))
+def test_motion_stays_in_limits_under_speed_and_ends_where_it_says(
+        ops: list[tuple[str, float, float]], accel: float | None) -> None:
+    clock = VirtualClock()
+    m = StageMotion(clock, speed_deg_s=40.0, accel_deg_s2=accel, settle_s=0.01,
+                    limits_deg=(-180.0, 180.0))
+    for op, deg, dt in ops:
+        traj = m.move_to(deg) if op == "move" else m.stop() if op == "stop" else m.halt()
+        for k in range(21):
+            t = clock.now() + dt * k / 20
+            assert -180.0 - 1e-9 <= m.position_at(t) <= 180.0 + 1e-9
+            assert abs(traj.velocity_at(t)) <= 40.0 + 1e-9 or (
+                accel is not None and abs(traj.velocity_at(t)) <= abs(traj.phases[0].v0_deg_s))
+        assert traj.position_at(traj.t_stop_s) == traj.end_deg
+        if traj.phases:  # the path arrives where it says, continuously
+            last = traj.phases[-1]
+            assert last.position(last.duration_s) == pytest.approx(traj.end_deg, abs=1e-6)
+        if traj.ended_short is None:
+            assert traj.end_deg == traj.target_deg
+        clock.advance(dt)
+
+
+def test_a_line_whose_rest_is_already_waiting_is_not_called_partial(station: Station) -> None:
+    link = station.stage._link
+    real = link.read_until
+    calls = {"n": 0}
+
+    def descheduled_read_until(expected: bytes = b"\n") -> bytes:
+        calls["n"] += 1
+        if calls["n"] == 1:
+            return bytes(link.read(5))  # as if the line's timeout ran out after 5 bytes
+        return bytes(real(expected))
+
+    link.read_until = descheduled_read_until
+    assert station.stage.position() == 0.0
+    assert station.stage.retries == 0 and calls["n"] == 2
+
+
+def test_a_late_reply_never_matches_a_newer_command_after_the_ids_wrap(
+        make: Callable[..., Station]) -> None:
+    s = make(max_retries=0)
+    s.stage.home()
+    s.sim.inject("slow", delay_s=0.15)
+    with pytest.raises(DeviceNotAnswering):
+        s.stage.position()  # its late reply, "pos 0", carries this id
+
+    def last_sent_id() -> int | None:
+        raw = next(r for d, r in reversed(s.traffic) if d == "tx")
+        return parse_command(raw).message_id
+
+    late_id = last_sent_id()
+    assert late_id is not None
+    s.stage.move_to(10.0)
+    while last_sent_id() != (late_id - 1) % 100:  # wrap the ids round to just before it
+        s.stage.position()
+    time.sleep(0.25)  # the late reply has arrived and waits in the input buffer
+    assert s.stage.position() == pytest.approx(10.0, abs=1e-3)  # not the late "0"
+    assert last_sent_id() != late_id  # the unanswered id was kept out of use
+    assert s.stage.discarded_lines == 1

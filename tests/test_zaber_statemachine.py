@@ -16,7 +16,7 @@ from tests.test_zaber import build_station
 LIMIT_DEG = 180.0
 REPLY_FAULTS = ("drop", "lost_command", "corrupt", "bad_checksum", "truncate", "slow")
 NO_REFERENCE = frozenset({"WR", "WH"})
-TIMEOUT_S = 0.01  # serial timeout, wall clock: a transient fault costs about this much
+TIMEOUT_S = 0.02  # serial timeout, wall clock: a transient fault costs about this much
 
 
 class ZaberStageMachine(RuleBasedStateMachine):

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from drivers.base import Clock
 
 _EPS_DEG = 1e-12
+_ARRIVE_DEG = 1e-9  # a stop computed to end this close to the target has arrived on it
 
 
 @dataclass(frozen=True)
@@ -260,9 +261,11 @@ class StageMotion:
         dur = abs(v) / self._accel
         ph = Phase(t, p, v, a, dur)
         end = ph.position(dur)
+        if abs(end - cur.target_deg) <= _ARRIVE_DEG:
+            end = cur.target_deg  # stopped in the final ramp: it arrives anyway
         traj = Trajectory(t_start_s=t, start_deg=p, target_deg=cur.target_deg, end_deg=end,
                           phases=(ph,), t_stop_s=t + dur, t_idle_s=t + dur + self._settle,
-                          ended_short=reason if abs(end - cur.target_deg) > _EPS_DEG else None)
+                          ended_short=reason if end != cur.target_deg else None)
         lo, hi = self._limits
         if end > hi or end < lo:
             traj = _truncate(traj, hi if end > hi else lo, "limit")

@@ -518,8 +518,3 @@ def _flip_middle_byte(raw: bytes) -> bytes:
     body = raw.rstrip(b"\r\n")
     i = len(body) // 2
     return body[:i] + bytes([body[i] ^ 0x01]) + body[i + 1:] + raw[len(body):]
-
-
-def describe_faults() -> str:
-    """One line per fault name, for ``--help``."""
-    return "; ".join(f"{k}: {v}" for k, v in FAULTS.items())
