@@ -62,7 +62,7 @@ class _Table:
         self.used: set[str] = set()
 
     def _name(self, key: str) -> str:
-        shown = key if key.isprintable() else repr(key)  # an unknown key may hold a newline
+        shown = key if key and key.isprintable() else repr(key)  # unknown keys: "", "a\nb"
         return f"{self.where}.{shown}" if self.where else shown
 
     def fail(self, key: str, what: str) -> InputError:

@@ -74,7 +74,7 @@ def _check_record(path: str, line: int, rec: Any, seq: int, prev: str) -> None:
     kind = rec.get("type")
     if kind not in RECORD_FIELDS:
         raise JournalError(path, line, f"unknown record type {kind!r}")
-    if rec.get("seq") != seq:
+    if type(rec.get("seq")) is not int or rec["seq"] != seq:  # True == 1 in Python
         raise JournalError(path, line, f"seq {rec.get('seq')!r}, expected {seq} "
                            "(lines missing or reordered)")
     if rec.get("prev") != prev:
@@ -130,6 +130,8 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
         records.append({k: v for k, v in rec.items() if k not in ("seq", "prev")})
     if not records:
         raise JournalError(name, 1, "empty journal")
+    if torn and ended == "complete":
+        raise JournalError(name, len(lines), "bytes after the 'end' record of a complete run")
     return Journal(name, tuple(records), prev)
 
 

@@ -25,5 +25,7 @@ def validate_passport(doc: Any) -> str | None:
     error = jsonschema.exceptions.best_match(validator.iter_errors(doc))
     if error is None:
         return None
-    where = "/".join(str(p) for p in error.absolute_path) or "top level"
+    # a key may hold a newline: show such parts quoted, so the message stays one line
+    parts = (str(p) if str(p).isprintable() else repr(p) for p in error.absolute_path)
+    where = "/".join(parts) or "top level"
     return f"{where}: {error.message[:200]}"

@@ -136,8 +136,8 @@ def write_atomic(path: Path, data: bytes) -> None:
     except OSError as exc:
         raise StorageError(f"{folder}: cannot write ({exc.strerror})") from None
     try:
-        os.fchmod(fd, 0o644)  # a quality record is read by others; mkstemp makes it 0600
-        with os.fdopen(fd, "wb") as fh:
+        with os.fdopen(fd, "wb") as fh:  # owns fd from here: closed even if fchmod fails
+            os.fchmod(fh.fileno(), 0o644)  # a quality record is read by others; mkstemp: 0600
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
