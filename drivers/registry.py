@@ -48,8 +48,12 @@ class _Params:
             return default
         v = self.data[key]
         if kind is float:
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise self.fail(key, f"expected a number, got {v!r}")
+            try:
+                ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+            except OverflowError:
+                ok = False
+            if not ok:
+                raise self.fail(key, f"expected a finite number, got {str(v)[:40]}")
             return float(v)
         if kind is int:
             if isinstance(v, bool) or not isinstance(v, int):
@@ -74,43 +78,38 @@ def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | 
     if driver == "zaber-ascii":
         from drivers.zaber import ZaberAsciiStage
 
+        # every key is checked before the port is opened: a typo must not move a table
         url = p.get("url", str)
-        link = open_serial(url, baudrate=p.get("baudrate", int, 115200),
-                           timeout_s=p.get("timeout_s", float, 0.5), device="zaber-ascii")
+        baud, tout = p.get("baudrate", int, 115200), p.get("timeout_s", float, 0.5)
+        zargs = (p.get("device", int, 1), p.get("axis", int, 1), p.get("deg_per_step", float))
+        zkw = {"poll_interval_s": p.get("poll_interval_s", float, 0.02),
+               "max_retries": p.get("max_retries", int, 2),
+               "tolerance_steps": p.get("tolerance_steps", int, 0)}
+        p.done()
+        link = open_serial(url, baudrate=baud, timeout_s=tout, device="zaber-ascii")
         try:
-            zaber = ZaberAsciiStage(link, p.get("device", int, 1), p.get("axis", int, 1),
-                                    p.get("deg_per_step", float), clock=clock,
-                                    poll_interval_s=p.get("poll_interval_s", float, 0.02),
-                                    max_retries=p.get("max_retries", int, 2),
-                                    tolerance_steps=p.get("tolerance_steps", int, 0))
-            p.done()
+            zaber = ZaberAsciiStage(link, *zargs, clock=clock, **zkw)
         except ValueError as exc:
             link.close()
             raise InputError(f"{source}: stage: {exc}") from None
-        except InputError:
-            link.close()
-            raise
         return BuiltStage(zaber, zaber.close, lambda: int(zaber.retries), timeout)
     if driver == "smc100":
         from drivers.smc100 import Smc100Stage
 
         url = p.get("url", str)
-        link = open_serial(url, baudrate=p.get("baudrate", int, 57600),
-                           timeout_s=p.get("timeout_s", float, 0.5), xonxoff=True,
-                           device="smc100")
+        baud, tout = p.get("baudrate", int, 57600), p.get("timeout_s", float, 0.5)
+        address = p.get("address", int, 1)
+        skw = {"units_per_deg": p.get("units_per_deg", float, 1.0),
+               "tolerance_deg": p.get("tolerance_deg", float, 0.01),
+               "poll_interval_s": p.get("poll_interval_s", float, 0.02),
+               "max_retries": p.get("max_retries", int, 2)}
+        p.done()
+        link = open_serial(url, baudrate=baud, timeout_s=tout, xonxoff=True, device="smc100")
         try:
-            smc = Smc100Stage(link, p.get("address", int, 1), clock=clock,
-                              units_per_deg=p.get("units_per_deg", float, 1.0),
-                              tolerance_deg=p.get("tolerance_deg", float, 0.01),
-                              poll_interval_s=p.get("poll_interval_s", float, 0.02),
-                              max_retries=p.get("max_retries", int, 2))
-            p.done()
+            smc = Smc100Stage(link, address, clock=clock, **skw)
         except ValueError as exc:
             link.close()
             raise InputError(f"{source}: stage: {exc}") from None
-        except InputError:
-            link.close()
-            raise
         return BuiltStage(smc, smc.close, lambda: int(smc.retries), timeout)
     if driver == "cia402":
         from drivers.cia402 import Cia402Config, Cia402Stage
