@@ -37,6 +37,7 @@ bounded number of times (:attr:`Ads1100.retries` counts them), then DeviceNotAns
 from __future__ import annotations
 
 import ctypes
+import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -454,14 +455,18 @@ def read_parallel(channels: Sequence[Ads1100], n: int) -> list[Samples]:
         ch._ensure_configured()
     now = clock.now()
     acqs = [_Acquisition(ch, n, now) for ch in channels]
-    pending = list(acqs)
-    while pending:
-        acq = min(pending, key=lambda a: a.due)
+    # a heap of (due time, plate index): the next channel to serve in O(log n), ties in plate
+    # order as before
+    due = [(a.due, i) for i, a in enumerate(acqs)]
+    heapq.heapify(due)
+    while due:
+        _, i = heapq.heappop(due)
+        acq = acqs[i]
         wait = acq.due - clock.now()
         if wait > 0:
             clock.sleep(wait)
         acq.step()
-        if acq.done:
-            pending.remove(acq)
+        if not acq.done:
+            heapq.heappush(due, (acq.due, i))
     return [Samples(codes=tuple(a.codes), saturated=a.saturated, t_first_s=a.t_first,
                     t_last_s=a.t_last) for a in acqs]

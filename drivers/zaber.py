@@ -112,6 +112,7 @@ class ZaberAsciiStage(Positioner):
             raise ValueError("max_retries and tolerance_steps must be >= 0, "
                              "poll_interval_s > 0")
         self._link = link
+        self._rx = bytearray()  # received bytes not yet returned as a line
         self.device = device
         self.axis = axis
         self.deg_per_step = float(deg_per_step)
@@ -329,24 +330,34 @@ class ZaberAsciiStage(Positioner):
         self._discard_input()
 
     def _readline(self, what: str) -> bytes:
+        """One reply line. Bytes are taken as they are waiting (pyserial's read_until reads
+        one byte per call); what follows the line stays buffered for the next call."""
+        deadline = time.monotonic() + self._timeout_s()
         try:
-            raw: bytes = self._link.read_until(b"\n")
-            # read_until's timeout covers the whole line; if this process was descheduled
-            # while the bytes were already there, the rest is waiting: read on rather than
-            # call a complete reply partial. Bounded, for a device that never ends a line.
-            while (not raw.endswith(b"\n") and len(raw) < _MAX_LINE
-                   and self._pending() > 0):
-                raw += self._link.read_until(b"\n")
+            while b"\n" not in self._rx and len(self._rx) < _MAX_LINE:
+                waiting = self._pending()
+                # read(1) waits up to the port timeout for the first byte of a reply
+                chunk = self._link.read(min(waiting, _MAX_LINE) if waiting > 0 else 1)
+                if chunk:
+                    self._rx += chunk
+                elif time.monotonic() >= deadline:
+                    break
         except (serial.SerialException, OSError) as exc:
             raise DeviceNotAnswering(self.name, f"reading the reply to {what!r} failed: "
                                      f"{exc}") from None
+        end = self._rx.find(b"\n")
+        if end >= 0:
+            raw = bytes(self._rx[:end + 1])
+            del self._rx[:end + 1]
+        else:
+            raw = bytes(self._rx)
+            self._rx.clear()
         if raw:
             self._trace("rx", raw)
-        if len(raw) >= _MAX_LINE and not raw.endswith(b"\n"):
-            raise ProtocolError(self.name, f"reply to {what!r} longer than {_MAX_LINE} "
-                                "bytes without a terminator")
         if not raw.endswith(b"\n"):
-            # pyserial's read_until returns what it has at the timeout, without raising.
+            if len(raw) >= _MAX_LINE:
+                raise ProtocolError(self.name, f"reply to {what!r} longer than {_MAX_LINE} "
+                                    "bytes without a terminator")
             if raw:
                 raise DeviceNotAnswering(self.name, f"partial reply {raw!r} to {what!r}: no "
                                          f"terminator within {self._timeout_s()} s")
@@ -399,6 +410,7 @@ class ZaberAsciiStage(Positioner):
     def _discard_input(self) -> None:
         # A partial or garbled line may be followed by the rest of it; start the next
         # exchange on a clean line. Replies still in flight are discarded later by their id.
+        self._rx.clear()
         with contextlib.suppress(Exception):
             self._link.reset_input_buffer()
 

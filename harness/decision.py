@@ -24,6 +24,8 @@ from harness.fit import make_sweep
 from harness.stats import repeatability
 
 PASS = "pass"
+#: The compensation factor is judged only where the raw error exceeds this × the RMS limit.
+COMPENSATION_FLOOR_FACTOR = 2.0
 FAIL = "fail"
 
 
@@ -209,11 +211,19 @@ def compensation_checks(axis: str, results: Sequence[CompensationResult], spec: 
     if not results:
         return []
     worst = max(results, key=lambda r: r.compensated_rms_mps2)
-    least = min(results, key=lambda r: r.factor)
-    return [
-        _at_most("compensation_rms_mps2", axis, worst.compensated_rms_mps2,
-                 spec.compensation_rms_mps2, "m/s^2",
-                 "pooled parameters of the other runs applied to the held-out run"),
-        _at_least("compensation_factor", axis, least.factor, spec.compensation_factor, "ratio",
-                  "uncompensated RMS / compensated RMS, held-out run"),
-    ]
+    checks = [_at_most("compensation_rms_mps2", axis, worst.compensated_rms_mps2,
+                       spec.compensation_rms_mps2, "m/s^2",
+                       "pooled parameters of the other runs applied to the held-out run")]
+    # The factor is demanded only where there is something to remove: a unit whose raw error
+    # is within twice the compensation limit cannot show an F-fold reduction (a perfect unit
+    # would show none), and the RMS check above still bounds what remains. Above that floor
+    # and below F × the limit, the factor is the stricter of the two checks.
+    floor = COMPENSATION_FLOOR_FACTOR * spec.compensation_rms_mps2
+    judged = [r for r in results if r.uncompensated_rms_mps2 > floor]
+    if judged:
+        least = min(judged, key=lambda r: r.factor)
+        checks.append(_at_least(
+            "compensation_factor", axis, least.factor, spec.compensation_factor, "ratio",
+            f"uncompensated RMS / compensated RMS, held-out run (where uncompensated > "
+            f"{floor:g} m/s^2)"))
+    return checks

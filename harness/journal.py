@@ -179,8 +179,10 @@ class JournalWriter:
         self._prev = sha256_hex(raw)
 
     def sync(self) -> None:
+        # fdatasync also writes the size of the grown file, all a reader needs; it skips the
+        # time stamps that fsync would flush too
         self._fh.flush()
-        os.fsync(self._fh.fileno())
+        os.fdatasync(self._fh.fileno())
 
     def close(self) -> None:
         if not self._fh.closed:

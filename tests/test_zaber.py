@@ -733,18 +733,18 @@ def test_motion_stays_in_limits_under_speed_and_ends_where_it_says(
 
 def test_a_line_whose_rest_is_already_waiting_is_not_called_partial(station: Station) -> None:
     link = station.stage._link
-    real = link.read_until
+    real = link.read
     calls = {"n": 0}
 
-    def descheduled_read_until(expected: bytes = b"\n") -> bytes:
+    def short_read(size: int = 1) -> bytes:
         calls["n"] += 1
         if calls["n"] == 1:
-            return bytes(link.read(5))  # as if the line's timeout ran out after 5 bytes
-        return bytes(real(expected))
+            return bytes(real(min(size, 5)))  # as if descheduled after the first 5 bytes
+        return bytes(real(size))
 
-    link.read_until = descheduled_read_until
+    link.read = short_read
     assert station.stage.position() == 0.0
-    assert station.stage.retries == 0 and calls["n"] == 2
+    assert station.stage.retries == 0 and calls["n"] >= 2
 
 
 def test_a_late_reply_never_matches_a_newer_command_after_the_ids_wrap(
