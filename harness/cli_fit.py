@@ -9,8 +9,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from harness.analysis import AxisAnalysis, FitOptions, RunData, analyze_axis
-from harness.errors import InputError
+from harness.errors import DesignError, InputError
 from harness.fit import LOSSES, METHODS
 from harness.model import (
     STANDARD_GRAVITY_MPS2,
@@ -86,9 +88,16 @@ def analyze_table(table: SweepTable, opts: FitOptions) -> dict[str, AxisAnalysis
                 code_std=[r.code_std for r in rows] if has_std else None,  # type: ignore[misc]
                 mounting=[r.mounting for r in rows]))
         try:
-            out[axis] = analyze_axis(axis, runs, opts)
-        except InputError as exc:
-            raise InputError(f"{table.source}: {exc}") from None
+            # a valid sweep never overflows; numbers a float cannot carry through the fit
+            # (huge codes, weights from a tiny code_std) are bad input: one line, not a flood
+            # of RuntimeWarnings on stderr followed by NaNs or a traceback
+            with np.errstate(over="raise", divide="raise", invalid="raise"):
+                out[axis] = analyze_axis(axis, runs, opts)
+        except (InputError, DesignError) as exc:  # name the file, as the CSV reader does
+            raise type(exc)(f"{table.source}: {exc}") from None
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:  # FloatingPointError too
+            raise InputError(f"{table.source}: axis {axis}: the numbers cannot be fitted "
+                             f"({exc.__class__.__name__}: {exc})") from None
     return out
 
 

@@ -209,7 +209,9 @@ def leave_one_out(runs: Sequence[RunData], analysis: AxisAnalysis, opts: FitOpti
 def compensation_checks(axis: str, results: Sequence[CompensationResult], spec: ProductSpec
                         ) -> list[Check]:
     if not results:
-        return []
+        # one run (or one per mounting) leaves nothing to hold out: compensation is unproven
+        return [_at_least("compensation_held_out_runs", axis, 0.0, 1.0, "runs",
+                          "at least one run checked against parameters from the other runs")]
     worst = max(results, key=lambda r: r.compensated_rms_mps2)
     checks = [_at_most("compensation_rms_mps2", axis, worst.compensated_rms_mps2,
                        spec.compensation_rms_mps2, "m/s^2",

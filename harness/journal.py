@@ -102,9 +102,7 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
     except OSError as exc:
         raise JournalError(name, 0, f"cannot read ({exc.strerror})") from None
     lines = data.split(b"\n")
-    torn = lines[-1] != b""
-    if torn and not allow_torn_tail:
-        raise JournalError(name, len(lines), "last line is incomplete (no newline)")
+    torn = lines[-1] != b""  # checked after the whole lines: the first bad line is named
     body = lines[:-1]
     records: list[dict[str, Any]] = []
     prev = GENESIS
@@ -128,6 +126,8 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
         prev = sha256_hex(raw)
         ended = rec["status"] if rec["type"] == "end" else None
         records.append({k: v for k, v in rec.items() if k not in ("seq", "prev")})
+    if torn and not allow_torn_tail:
+        raise JournalError(name, len(lines), "last line is incomplete (no newline)")
     if not records:
         raise JournalError(name, 1, "empty journal")
     if torn and ended == "complete":

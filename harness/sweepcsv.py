@@ -74,8 +74,12 @@ def _integer(source: str, line: int, column: str, text: str) -> int:
 
 
 def parse_sweep(lines: Iterable[str], source: str = "<sweep>") -> SweepTable:
-    """Parse CSV text; raises InputError naming the line and column of the first problem."""
-    reader = csv.reader(lines)
+    """Parse CSV text; raises InputError naming the line and column of the first problem.
+
+    Quoting is strict: text after a closing quote (``"1"2``) or a quote left open to the end
+    of the file is an error, not silently joined cells. A record's line is the physical line it
+    starts on, also when a quoted cell spans lines."""
+    reader = csv.reader(lines, strict=True)
     try:
         header = next(reader)
     except StopIteration:
@@ -94,18 +98,20 @@ def parse_sweep(lines: Iterable[str], source: str = "<sweep>") -> SweepTable:
         if name not in header:
             raise InputError(f"{source}: missing required column {name!r}")
     rows: list[SweepRow] = []
+    line = reader.line_num + 1  # where the next record starts
     try:
         for cells in reader:
-            line = reader.line_num
             if not cells or all(not c.strip() for c in cells):
+                line = reader.line_num + 1
                 continue
             if len(cells) != len(header):
                 raise InputError(f"{source}: line {line}: {len(cells)} cells, header has "
                                  f"{len(header)}")
             rows.append(_row(source, line, dict(zip(header, (c.strip() for c in cells),
                                                      strict=True))))
+            line = reader.line_num + 1
     except csv.Error as exc:
-        raise InputError(f"{source}: line {reader.line_num}: {exc}") from None
+        raise InputError(f"{source}: line {line}: {exc}") from None
     if not rows:
         raise InputError(f"{source}: no data rows")
     return SweepTable(source, tuple(rows), tuple(header))
@@ -146,14 +152,28 @@ def _row(source: str, line: int, cell: dict[str, str]) -> SweepRow:
     )
 
 
+def _line_of(text: str, index: int) -> int:
+    """The 1-based physical line of ``text[index]``, counted as the CSV reader counts lines
+    (ended by \\n, \\r\\n or \\r)."""
+    return len(io.StringIO(text[:index] + "x", newline="").readlines())
+
+
 def read_sweep(path: Path) -> SweepTable:
     """Read a sweep CSV file (UTF-8, optional BOM)."""
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        data = path.read_bytes()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.__class__.__name__}: {exc})") from None
-    if "\x00" in text:
-        raise InputError(f"{path}: contains NUL bytes, expected CSV text")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:  # exc.object: the bytes after a BOM
+        good = exc.object[:exc.start].decode("utf-8", "replace")
+        raise InputError(f"{path}: line {_line_of(good, len(good))}: not UTF-8 text "
+                         f"(byte 0x{exc.object[exc.start]:02x})") from None
+    nul = text.find("\x00")
+    if nul >= 0:
+        raise InputError(f"{path}: line {_line_of(text, nul)}: contains a NUL byte, expected "
+                         "CSV text")
     return parse_sweep(io.StringIO(text, newline=""), str(path))

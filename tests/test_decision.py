@@ -79,3 +79,8 @@ def test_leave_one_out_compensates_every_run_of_an_erroneous_unit() -> None:
     assert [r.run for r in results] == [0, 1, 2, 3]
     for r in results:
         assert r.compensated_rms_mps2 < 0.001 < 0.1 < r.uncompensated_rms_mps2
+
+
+def test_compensation_without_a_held_out_run_is_a_failed_check() -> None:
+    checks = compensation_checks("X", [], SPEC)
+    assert [(c.name, c.verdict) for c in checks] == [("compensation_held_out_runs", "fail")]
