@@ -181,6 +181,10 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
     except HarnessError as exc:
         status, message = "error", str(exc)
         _event_all(writers, "fault", "harness", str(exc), station.clock.now())
+    except Exception as exc:  # a driver bug or an OS error: never a "complete" journal
+        status = "error"
+        message = f"internal error: {exc.__class__.__name__}: {exc}".splitlines()[0][:300]
+        _event_all(writers, "fault", "harness", message, station.clock.now())
     finally:
         _stop_quietly(station.positioner)
         utc = int(time.time() * 1000)

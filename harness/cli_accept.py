@@ -12,6 +12,7 @@ from typing import Any
 from harness.canonical import canonical_bytes
 from harness.errors import InputError
 from harness.journal import JournalError
+from harness.seal import StorageError
 
 
 def register(sub: Any) -> None:
@@ -88,6 +89,7 @@ class _Collector:
     def __init__(self) -> None:
         self.verdicts: list[Any] = []
         self.setup_error: str | None = None
+        self.problem: str | None = None
 
     def pytest_sessionfinish(self, session: Any) -> None:
         from fixtures.plugin import RUN_KEY
@@ -96,21 +98,49 @@ class _Collector:
         if run is not None:
             self.verdicts = list(run.verdicts)
             self.setup_error = run.setup_error
+            self.problem = run.problem
 
 
 def run_accept(args: argparse.Namespace) -> int:
+    """Exit 0 all PASS, 1 any FAIL, 2 any ERROR/INCOMPLETE or a usage error; whenever it is 2,
+    one line on stderr says why (a storage fault naming the file, a busy station naming its
+    holder, an interrupt, or the first unit's reason)."""
+    from harness.lock import check_reports_dir, sim_station_lock, station_lock
+
+    # before pytest and the numeric stack load: a usage, storage or busy-station error is
+    # reported within a fraction of a second, and a second run never opens the station's ports
+    if args.sim:
+        reports = Path(args.reports_dir) if args.reports_dir is not None else Path("reports")
+        if args.reports_dir is None:
+            try:
+                reports.mkdir(exist_ok=True)
+            except OSError as exc:
+                raise StorageError(f"reports folder {reports.resolve()}: cannot create "
+                                   f"({exc.strerror})") from None
+        check_reports_dir(reports)  # a folder the user names is never created
+        lock = sim_station_lock(reports)
+    else:
+        from harness.config import load_station
+
+        cfg = load_station(Path(args.station))
+        check_reports_dir(Path(args.reports_dir) if args.reports_dir else cfg.reports_dir)
+        lock = station_lock(cfg.station_id)
     import pytest
 
-    if args.sim and args.reports_dir is None:
-        Path("reports").mkdir(exist_ok=True)
     collector = _Collector()
-    code = pytest.main(_pytest_args(args), plugins=[collector])
+    try:
+        code = pytest.main(_pytest_args(args), plugins=[collector])
+    finally:
+        lock.release()
     verdicts = {v.verdict for v in collector.verdicts}
     if not collector.verdicts:
         why = collector.setup_error or f"pytest exited with {int(code)} before any verdict"
         print(f"harness accept: {why}", file=sys.stderr)
         return 2
     if verdicts & {"ERROR", "INCOMPLETE"}:
+        first = next(v for v in collector.verdicts if v.verdict in ("ERROR", "INCOMPLETE"))
+        why = collector.problem or f"{first.unit} {first.verdict}: {first.reason}"
+        print(f"harness accept: {' '.join(str(why).split())}", file=sys.stderr)
         return 2
     if "FAIL" in verdicts:
         return 1

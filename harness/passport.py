@@ -97,11 +97,12 @@ def _verdict(journal: Journal, checks: Sequence[Check], error: str | None) -> tu
         return "INCOMPLETE", str(end.get("message") or "run aborted")
     if end["status"] == "error":
         return "ERROR", str(end.get("message") or "hardware or software fault")
+    failed = [f"{c.axis}:{c.name}" for c in checks if not c.passed]
+    if failed:  # the named checks first: they say what is wrong with the unit
+        tail = f"; {error}" if error is not None else ""
+        return "FAIL", "failed checks: " + ", ".join(failed) + tail
     if error is not None:
         return "FAIL", error
-    failed = [f"{c.axis}:{c.name}" for c in checks if not c.passed]
-    if failed:
-        return "FAIL", "failed checks: " + ", ".join(failed)
     return "PASS", "every check passed"
 
 
@@ -126,7 +127,7 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
             try:
                 analysis = analyze_axis(name, d.runs, opts)
             except HarnessError as exc:
-                error = f"axis {name}: {exc}"
+                error = str(exc)  # names the axis and run already
             else:
                 checks += analysis_checks(name, analysis, spec)
                 loo = leave_one_out(d.runs, analysis, opts)

@@ -27,9 +27,10 @@ them, so an unread stream of conversions costs nothing.
 In the simulated station the ADXL203 output drives Vin+ and Vin− is wired to a Vs/2 reference
 (calibration.md §6.4), so 0 g reads ≈ code 0 and VDD = Vs makes the chain ratiometric.
 
-Faults for tests: :attr:`Ads1100Chip.stuck_busy` (a single-shot conversion never completes),
-:attr:`Ads1100Chip.input_override_v` (e.g. an input beyond full scale); NACKs and absent
-devices are injected on the bus.
+Faults for tests: :attr:`Ads1100Chip.stuck_busy` (the converter stops: a single-shot conversion
+never completes, so ST/BSY stays 1; in continuous mode, where ST/BSY always reads 1, the output
+register keeps the last completed conversion), :attr:`Ads1100Chip.input_override_v` (e.g. an
+input beyond full scale); NACKs and absent devices are injected on the bus.
 """
 
 from __future__ import annotations
@@ -85,10 +86,16 @@ class Ads1100Chip:
         self._vin: AnalogInput = vin if isinstance(vin, AnalogInput) else CallableInput(vin)
         self.vdd_v = float(vdd_v)
         self.rate_error = float(rate_error)
-        #: fault: single-shot conversions never complete (ST/BSY stays 1)
+        #: fault: the converter stops. Single-shot: the conversion never completes (ST/BSY
+        #: stays 1); continuous: no further conversion completes, the output register keeps
+        #: the last one (reads look as they always do: ST/BSY is 1 in continuous mode anyway)
         self.stuck_busy = False
         #: fault/test hook: differential input in volts used instead of ``vin``
         self.input_override_v: float | None = None
+        #: fault: output-register bits stuck (16-bit two's complement): the bits set in
+        #: ``stuck_bits_mask`` read as they are in ``stuck_bits_value``, whatever was converted
+        self.stuck_bits_mask = 0
+        self.stuck_bits_value = 0
         #: conversions evaluated (each at most once) and reads that returned an output already
         #: returned by an earlier read (a driver reading faster than the data rate)
         self.conversions = 0
@@ -149,6 +156,10 @@ class Ads1100Chip:
 
     def _latch(self, cfg: int, t_start_s: float, duration_s: float) -> None:
         self._output = self._code(cfg, t_start_s, duration_s)
+        if self.stuck_bits_mask:  # fault: stuck output bits
+            mask = self.stuck_bits_mask & 0xFFFF
+            raw = (self._output & 0xFFFF & ~mask) | (self.stuck_bits_value & mask)
+            self._output = raw - 0x10000 if raw & 0x8000 else raw
         self._output_id += 1
         self.conversions += 1
 
@@ -162,6 +173,8 @@ class Ads1100Chip:
                     self._pending = None
                     self._latch(cfg, start, period)
             return
+        if self.stuck_busy:
+            return  # the modulator stopped: the output register keeps the last conversion
         period = self.period_s()
         index = math.floor((now - self._t0) / period) - 1  # latest completed conversion
         if index > self._last_index:

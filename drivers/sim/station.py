@@ -2,11 +2,19 @@
 dual-axis units (ADXL203 + one ADS1100 per axis on simulated I2C buses), and a stage simulator
 behind a real transport. It yields the station *table* (as a station file would) plus the
 simulated buses and operator; the production registry builds the drivers on top.
+
+Fault injection (``--sim-fault NAME[,KEY=VALUE...][@RUN:POSITION]``,
+:meth:`SimStation.schedule_fault`): a station fault (:data:`STATION_FAULTS`: ADC NACKs, a
+stopped converter, a saturated input, an operator abort or Ctrl-C) or one of the stage
+simulator's own faults (:func:`stage_faults`) is injected when the acquisition reaches that
+position, before the table moves there. ``count=N`` makes it transient, ``count=inf``
+persistent; see docs/reliability.md for the campaign that injects every one of them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +30,7 @@ from drivers.sim.smc100_sim import Smc100Simulator
 from drivers.sim.units import SimUnit, SimUnitRig, attach_plate, draw_units
 from drivers.sim.world import World
 from drivers.sim.zaber_sim import DEFAULT_DEG_PER_STEP, ZaberSimulator
+from drivers.smc100_codec import StateKind
 
 SIM_STAGES: tuple[str, ...] = ("zaber-ascii", "smc100", "cia402", "manual")
 UNITS_PER_BUS = 4
@@ -77,15 +86,24 @@ class SimStation:
     def bus(self, number: int) -> SimI2cBus:
         return self.buses[number]
 
-    scheduled: list[tuple[str, int, int]] = field(default_factory=list)
+    scheduled: list[ScheduledFault] = field(default_factory=list)
 
-    def schedule_fault(self, spec: str) -> None:
-        """``NAME[@RUN:POSITION]`` (1-based run and position; default @1:1): inject fault NAME
-        when the acquisition reaches that position. Names: the stage simulator's own (e.g.
-        ``drop``, ``stall``, ``flag,flag=FQ``; options after commas), ``adc-nack`` (transient:
-        two NACKs, recovered by the driver's retries), ``adc-nack-persistent``,
-        ``input-saturated``, ``operator-abort``/``interrupt`` (Ctrl-C at that position)."""
-        name, _, where = spec.partition("@")
+    def schedule_fault(self, spec: str) -> ScheduledFault:
+        """Schedule ``NAME[,KEY=VALUE...][@RUN:POSITION]`` (1-based run and position; default
+        @1:1): fault NAME is injected when the acquisition reaches that position, before the
+        table is moved there. NAME is a station fault (:data:`STATION_FAULTS`) or one of the
+        stage simulator's own (:func:`stage_faults`), options after commas. ``count=N`` makes
+        a fault transient (N replies, requests, messages or moves, whatever the fault counts),
+        ``count=inf`` persistent; stage faults are persistent unless a count is given,
+        ``adc-nack`` is transient (2 NACKs) unless ``count=inf``. Raises ValueError for a
+        spec this station cannot inject."""
+        fault = self.parse_fault(spec)
+        self.scheduled.append(fault)
+        return fault
+
+    def parse_fault(self, spec: str) -> ScheduledFault:
+        """The :class:`ScheduledFault` of a spec (see :meth:`schedule_fault`), not scheduled."""
+        text, _, where = spec.strip().partition("@")
         run, position = 1, 1
         if where:
             r, sep, p = where.partition(":")
@@ -95,48 +113,81 @@ class SimStation:
                 raise ValueError(f"fault {spec!r}: expected NAME@RUN:POSITION") from None
         if run < 1 or position < 1:
             raise ValueError(f"fault {spec!r}: run and position count from 1")
-        self._check_fault_name(name)
-        self.scheduled.append((name, run - 1, position - 1))
+        name = text.split(",", 1)[0].strip()
+        if name in STATION_FAULTS:
+            kind, persistent, payload = _station_fault(text)
+            return ScheduledFault(spec, kind, run - 1, position - 1, persistent, "station",
+                                  payload)
+        persistent, payload = self._stage_fault(text)
+        return ScheduledFault(spec, name, run - 1, position - 1, persistent, "stage", payload)
 
-    def _parse_stage_fault(self, name: str) -> Any:
+    def _stage_fault(self, text: str) -> tuple[bool, Any]:
         driver = self.stage_table["driver"]
+        name = text.split(",", 1)[0].strip()
+        known = stage_faults(driver)
+        if known and name not in known and name not in _ALSO_KNOWN.get(driver, ()):
+            raise ValueError(f"fault {name!r}: expected one of {', '.join(known)} (the {driver} "
+                             f"simulator's) or a station fault ({', '.join(STATION_FAULTS)})")
         if driver == "zaber-ascii":
-            return zaber_sim.parse_fault(name)
+            zspec = zaber_sim.parse_fault(text, default_count=None)
+            return zspec.count is None, zspec
         if driver == "smc100":
-            return smc100_sim.parse_fault(name)
+            sfault = smc100_sim.parse_fault(text, default_count=None)
+            return sfault.count is None, sfault
         if driver == "cia402":
-            kind, *pairs = name.split(",")
-            if kind not in CIA402_FAULTS:
-                raise ValueError(f"fault {name!r}: expected one of {', '.join(CIA402_FAULTS)} "
-                                 f"or a station fault ({', '.join(_STATION_FAULTS)})")
-            return kind, {k: _number(v) for k, _, v in (p.partition("=") for p in pairs)}
-        raise ValueError(f"fault {name!r}: the manual stage has only the station faults "
-                         f"({', '.join(_STATION_FAULTS)})")
+            return _cia402_fault(text)
+        raise ValueError(f"fault {text!r}: the manual stage has only the station faults "
+                         f"({', '.join(STATION_FAULTS)})")
 
-    def _check_fault_name(self, name: str) -> None:
-        if name not in _STATION_FAULTS:
-            self._parse_stage_fault(name)
-
-    def _inject(self, name: str) -> None:
-        if name == "adc-nack" or name == "adc-nack-persistent":
-            rig = self.rigs[0].channels[0]
-            self.buses[rig.bus_number].inject_nack(
-                rig.address, None if name.endswith("persistent") else 2)
-        elif name == "input-saturated":
-            self.rigs[0].channels[0].chip.input_override_v = 6.0
-        elif name in ("operator-abort", "interrupt"):
-            raise KeyboardInterrupt(f"simulated {name}")
-        elif self.stage_table["driver"] == "cia402":
-            kind, params = self._parse_stage_fault(name)
-            self.stage_sim.inject(kind, **params)
-        else:
-            self.stage_sim.inject(self._parse_stage_fault(name))
+    def _inject(self, fault: ScheduledFault) -> None:
+        if fault.target == "stage":
+            if self.stage_table["driver"] == "cia402":
+                kind, params = fault.payload
+                if kind == "limit" and "max_deg" not in params:
+                    # just beyond where the table stands: the next move runs into it
+                    params = {"min_deg": -180.0, **params,
+                              "max_deg": self.stage_sim.true_angle_deg() + 0.5}
+                self.stage_sim.inject(kind, **params)
+            else:
+                self.stage_sim.inject(fault.payload)
+            return
+        options: dict[str, Any] = fault.payload
+        rig = self.rigs[0].channels[0]
+        if fault.name == "adc-nack":
+            self.buses[rig.bus_number].inject_nack(rig.address, options["count"],
+                                                   errno_code=options["errno"])
+        elif fault.name == "adc-stuck-busy":
+            rig.chip.stuck_busy = True
+        elif fault.name == "input-saturated":
+            rig.chip.input_override_v = options["volts"]
+        elif fault.name == "operator-abort" and isinstance(self.operator, _StationOperator) \
+                and self.operator.asked:
+            # the manual stage's simulated operator (it was asked to home before position 1;
+            # one never asked stands idle beside a scripted operator)
+            self.operator.abort_at_next_prompt()
+        else:  # interrupt, or an abort where no simulated operator is asked
+            raise KeyboardInterrupt(f"simulated {fault.name} at run {fault.run + 1}, "
+                                    f"position {fault.position + 1}")
 
     def on_position(self, run: int, index: int) -> None:
         self.world.set_context(run, index)
-        for name, r, p in self.scheduled:
-            if (r, p) == (run, index):
-                self._inject(name)
+        for fault in self.scheduled:
+            if (fault.run, fault.position) == (run, index):
+                self._inject(fault)
+
+    def stage_moving(self) -> bool:
+        """Whether the stage simulator's table is moving at the clock's present time (after a
+        fault the acquisition must have left it at rest). A manual fixture never moves."""
+        now = self.clock.now()
+        sim = self.stage_sim
+        driver = self.stage_table["driver"]
+        if driver == "zaber-ascii":
+            return bool(sim.motion.state(now).moving)
+        if driver == "smc100":
+            return sim.state.kind in (StateKind.MOVING, StateKind.HOMING, StateKind.JOGGING)
+        if driver == "cia402":
+            return bool(sim.true_angle_deg(now) != sim.true_angle_deg(now + 0.01))
+        return False
 
     def close(self) -> None:
         for close in reversed(self.closers):
@@ -144,17 +195,159 @@ class SimStation:
                 close()
 
 
-_STATION_FAULTS: tuple[str, ...] = ("adc-nack", "adc-nack-persistent", "input-saturated",
-                                    "operator-abort", "interrupt")
+@dataclass(frozen=True)
+class ScheduledFault:
+    """One scheduled fault: the ``spec`` as given, the fault ``name``, where (0-based ``run``
+    and ``position``), whether it is ``persistent`` (no count: it lasts until the end) or
+    transient, its ``target`` ("station": ADC or operator; "stage": the stage simulator) and
+    the parsed ``payload`` the simulator takes."""
+
+    spec: str
+    name: str
+    run: int
+    position: int
+    persistent: bool
+    target: str
+    payload: Any
 
 
-def _number(text: str) -> float | int | None:
+#: Faults of the station itself (every stage), name → what it does. The ADC faults act on the
+#: plate's first ADC (the first unit's first axis).
+STATION_FAULTS: dict[str, str] = {
+    "adc-nack": "the ADC NACKs its next `count` I2C messages (default 2, recovered by the "
+                "driver's bounded retries; count=inf: every message; errno=121|6|5)",
+    "adc-nack-persistent": "the same as adc-nack,count=inf",
+    "adc-stuck-busy": "the ADC's converter stops: in single-shot mode ST/BSY never clears; in "
+                      "continuous mode the output register keeps the last conversion",
+    "input-saturated": "the ADC's input is driven to `volts` (default 6 V, beyond full scale) "
+                       "for the rest of the plan",
+    "operator-abort": "the operator aborts: on the manual stage the simulated operator at its "
+                      "next prompt, on the others Ctrl-C at that position",
+    "interrupt": "Ctrl-C (KeyboardInterrupt) at that position",
+}
+_STATION_FAULTS: tuple[str, ...] = tuple(STATION_FAULTS)
+_NACK_ERRNOS = (121, 6, 5)
+
+
+def stage_faults(stage: str) -> tuple[str, ...]:
+    """The stage simulator's fault names that ``--sim-fault`` takes for ``stage``."""
+    if stage == "zaber-ascii":
+        return tuple(zaber_sim.FAULTS)
+    if stage == "smc100":
+        return tuple(k.value for k in smc100_sim.FaultKind)
+    if stage == "cia402":
+        return tuple(k for k in CIA402_FAULTS if k not in _CIA402_NOT_AT_A_POSITION)
+    return ()
+
+
+def _options(text: str, allowed: Sequence[str]) -> dict[str, str]:
+    name, *pairs = [p.strip() for p in text.split(",")]
+    out: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise ValueError(f"fault option {pair!r}: expected key=value")
+        if key not in allowed:
+            expected = ", ".join(allowed) if allowed else "no options"
+            raise ValueError(f"fault {name!r}: option {key!r}: expected {expected}")
+        out[key] = value.strip()
+    return out
+
+
+def _count(text: str) -> int | None:
     if text in ("inf", "persistent"):
         return None
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
+        raise ValueError(f"count {text!r}: expected a positive integer or inf") from None
+    if value < 1:
+        raise ValueError(f"count {value}: expected >= 1 or inf")
+    return value
+
+
+def _station_fault(text: str) -> tuple[str, bool, dict[str, Any]]:
+    """(fault name, persistent, options) of a station fault."""
+    name = text.split(",", 1)[0].strip()
+    if name in ("adc-nack", "adc-nack-persistent"):
+        opts = _options(text, ("count", "errno"))
+        default = "inf" if name == "adc-nack-persistent" else "2"
+        count = _count(opts.get("count", default))
+        code = int(_number(opts.get("errno", "121")))
+        if code not in _NACK_ERRNOS:
+            raise ValueError(f"fault {name!r}: errno {code}: expected 121, 6 or 5")
+        return "adc-nack", count is None, {"count": count, "errno": code}
+    if name == "input-saturated":
+        opts = _options(text, ("volts",))
+        volts = float(opts.get("volts", "6.0"))
+        if not math.isfinite(volts):
+            raise ValueError(f"fault {name!r}: volts must be finite")
+        return name, True, {"volts": volts}
+    opts = _options(text, ("count",))
+    if "count" in opts and _count(opts["count"]) is not None:
+        raise ValueError(f"fault {name!r} has no count: it lasts until the end of the plan")
+    return name, True, {}
+
+
+#: CiA 402 faults that act on homing only, which the acquisition runs before its first position.
+_CIA402_NOT_AT_A_POSITION = ("homing_error",)
+#: Names a simulator takes beyond :func:`stage_faults`: the SMC100's aliases (the Zaber
+#: simulator's names for the same faults), the CiA 402 faults refused with their reason.
+_ALSO_KNOWN: dict[str, tuple[str, ...]] = {"smc100": ("truncate", "limit_switch"),
+                                           "cia402": _CIA402_NOT_AT_A_POSITION}
+#: CiA 402 faults counted in SDO requests, and those whose count is "this move" vs "every move".
+_CIA402_REQUESTS = ("silent", "slow", "abort")
+_CIA402_ONCE_OR_ALWAYS = ("fault", "stall")
+#: Defaults the station gives the drive's faults (the simulator's own defaults suit unit
+#: tests): a late answer beyond the SDO timeout (0.3 s), an abort of the statusword (read
+#: first at every position), a stall half-way through the next 1° move.
+_CIA402_DEFAULTS: dict[str, dict[str, Any]] = {
+    "slow": {"delay_s": 1.0}, "abort": {"index": 0x6041}, "stall": {"after_deg": 0.5},
+}
+_CIA402_OPTIONS: dict[str, tuple[str, ...]] = {
+    "silent": ("count",), "slow": ("count", "delay_s"), "abort": ("count", "index", "code"),
+    "fault": ("count", "error_code"), "stall": ("count", "after_deg"),
+    "no_ack": ("count",), "mode_ignored": ("count",), "limit": ("min_deg", "max_deg"),
+}
+
+
+def _cia402_fault(text: str) -> tuple[bool, tuple[str, dict[str, Any]]]:
+    """(persistent, (drive fault name, ``Cia402DriveSim.inject`` keywords))."""
+    kind = text.split(",", 1)[0].strip()
+    if kind in _CIA402_NOT_AT_A_POSITION:
+        raise ValueError(f"fault {kind!r} acts on homing, which the acquisition runs only "
+                         "before its first position: not injectable at a position")
+    opts = _options(text, _CIA402_OPTIONS[kind])
+    params: dict[str, Any] = dict(_CIA402_DEFAULTS.get(kind, {}))
+    count = _count(opts.pop("count", "inf"))
+    for key, value in opts.items():
+        params[key] = _number(value)
+    if kind in _CIA402_REQUESTS:
+        params["requests"] = count
+    elif kind in _CIA402_ONCE_OR_ALWAYS:
+        params["persistent"] = count is None
+    elif count is not None:
+        raise ValueError(f"fault {kind!r} has no count: it lasts until the end of the plan")
+    return count is None, (kind, params)
+
+
+def _number(text: str) -> float | int:
+    try:
+        return int(text, 0)
+    except ValueError:
+        pass
+    try:
         return float(text)
+    except ValueError:
+        raise ValueError(f"fault option value {text!r}: expected a number") from None
+
+
+class _StationOperator(SimOperator):
+    """The simulated operator of the station's manual stage, with the station's abort hook."""
+
+    def abort_at_next_prompt(self) -> None:
+        """The person aborts at the next prompt (the operator's own fault injection)."""
+        self._abort_at = len(self.asked) + 1
 
 
 def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-ascii",
@@ -211,7 +404,8 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
         table = {"driver": "cia402", "interface": "virtual", "channel": channel, "node_id": 5,
                  "counts_per_deg": 1000.0}
     else:
-        stage_sim = SimOperator(world, settle_s=5.0, inclinometer_resolution_deg=0.001)
+        stage_sim = _StationOperator(world, settle_s=5.0,
+                                     inclinometer_resolution_deg=0.001)
         operator = stage_sim
         table = {"driver": "manual", "mode": "read-back", "tolerance_deg": 0.2,
                  "model": "simulated manual tilt fixture"}
