@@ -49,6 +49,7 @@ def register(sub: Any) -> None:
     r = sub.add_parser("replay", help="recompute a passport from its journal alone")
     r.add_argument("journal", type=Path)
     r.add_argument("-o", "--output", type=Path, help="write the (sealed) passport here")
+    r.add_argument("--key-file", type=Path, help="station HMAC key (else HARNESS_STATION_KEY)")
     r.set_defaults(func=run_replay)
 
     h = sub.add_parser("report", help="HTML report of a passport, or a lot summary of several")
@@ -105,8 +106,15 @@ def run_accept(args: argparse.Namespace) -> int:
     """Exit 0 all PASS, 1 any FAIL, 2 any ERROR/INCOMPLETE or a usage error; whenever it is 2,
     one line on stderr says why (a storage fault naming the file, a busy station naming its
     holder, an interrupt, or the first unit's reason)."""
+    from harness.config import check_name
     from harness.lock import check_reports_dir, sim_station_lock, station_lock
 
+    # names first: a serial or lot is shown only through repr(), so control characters and
+    # look-alikes never reach the terminal raw
+    for serial in args.unit:
+        check_name("unit serial", serial)
+    if args.lot is not None:
+        check_name("lot", args.lot)
     # before pytest and the numeric stack load: a usage, storage or busy-station error is
     # reported within a fraction of a second, and a second run never opens the station's ports
     if args.sim:
@@ -169,17 +177,18 @@ def run_verify(args: argparse.Namespace) -> int:
 
 def run_replay(args: argparse.Namespace) -> int:
     from harness.accept import passport_for_journal
-    from harness.seal import seal, write_passport
+    from harness.seal import load_key, seal, write_passport
 
+    key = load_key(args.key_file)  # a keyed station's replay must verify with its key
     try:
         doc = passport_for_journal(args.journal)
     except JournalError as exc:
         raise InputError(f"journal does not verify: {exc}") from None
     if args.output is not None:
-        write_passport(args.output, doc)
+        write_passport(args.output, doc, key)
         print(f"{args.output}: {doc['verdict']}")
     else:
-        sys.stdout.write(canonical_bytes(seal(doc)).decode("utf-8") + "\n")
+        sys.stdout.write(canonical_bytes(seal(doc, key)).decode("utf-8") + "\n")
     return 0
 
 

@@ -763,9 +763,6 @@ def test_a_refused_serial_touches_no_disk(scratch: Path, capsys: pytest.CaptureF
     assert snapshot(scratch) == before
 
 
-@pytest.mark.xfail(reason="fixtures/plugin.py: a refused --lot/--unit is reported through six "
-                   "pytest setup tracebacks, and the verdict table echoes the raw serial "
-                   "(control characters, newlines) to the terminal", strict=False)
 def test_a_refused_serial_is_one_clean_line(scratch: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     reports = scratch / "clean-line"
@@ -954,3 +951,15 @@ def test_no_output_of_a_verify_or_replay_shows_the_key(keyed: dict[str, Any],
                             str(keyed["folder"] / "SIM-0001.journal.jsonl"))
     assert code == 2
     assert os.environ[KEY_ENV] == KEY  # the test saw the key it looks for
+
+
+def test_a_replay_of_a_keyed_journal_is_sealed_with_the_key(
+        keyed: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    journal = keyed["folder"] / "SIM-0001.journal.jsonl"
+    out_path = tmp_path / "replayed.passport.json"
+    code, _, err = run_cli(capsys, "replay", str(journal), "-o", str(out_path), "--key-file",
+                           str(keyed["key_file"]))
+    assert code == 0, err
+    code, out, _ = verify(capsys, "--key-file", str(keyed["key_file"]), str(out_path))
+    assert code == 0 and ": ok: sha256 and HMAC hold" in out
+    assert_no_key(out_path.read_bytes(), "replayed passport")
