@@ -350,6 +350,19 @@ class _StationOperator(SimOperator):
         self._abort_at = len(self.asked) + 1
 
 
+def _serve(device: Any, prefix: str, use_pty: bool, closers: list[Callable[[], None]]) -> str:
+    """Serve a serial stage simulator on a pty (the real tty path) or as ``simserial://``;
+    returns the port or URL the driver opens."""
+    if use_pty:
+        server = PtyServer(device).start()
+        closers.append(server.stop)
+        return server.port
+    name = f"{prefix}-{id(device):x}"
+    url = REGISTRY.add(name, device)
+    closers.append(lambda: REGISTRY.remove(name))
+    return url
+
+
 def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-ascii",
                       faulty: Sequence[str] = (), time_scale: float | None = None,
                       use_pty: bool = True) -> SimStation:
@@ -375,26 +388,12 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
     stage_sim: Any
     if stage == "zaber-ascii":
         stage_sim = ZaberSimulator(clock, world, speed_deg_s=30.0)
-        if use_pty:
-            server = PtyServer(stage_sim).start()
-            closers.append(server.stop)
-            url = server.port
-        else:
-            name = f"zaber-{id(stage_sim):x}"
-            url = REGISTRY.add(name, stage_sim)
-            closers.append(lambda: REGISTRY.remove(name))
+        url = _serve(stage_sim, "zaber", use_pty, closers)
         table: dict[str, Any] = {"driver": "zaber-ascii", "url": url, "device": 1, "axis": 1,
                                  "deg_per_step": DEFAULT_DEG_PER_STEP, "timeout_s": 0.5}
     elif stage == "smc100":
         stage_sim = Smc100Simulator(clock, world)
-        if use_pty:
-            server = PtyServer(stage_sim).start()
-            closers.append(server.stop)
-            url = server.port
-        else:
-            name = f"smc100-{id(stage_sim):x}"
-            url = REGISTRY.add(name, stage_sim)
-            closers.append(lambda: REGISTRY.remove(name))
+        url = _serve(stage_sim, "smc100", use_pty, closers)
         table = {"driver": "smc100", "url": url, "address": 1, "timeout_s": 0.5}
     elif stage == "cia402":
         channel = unique_channel()
