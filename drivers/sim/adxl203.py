@@ -50,6 +50,12 @@ resume, or with other contexts read in between. This slightly overstates the cor
 across a pause. ``exact_gaps=True`` decays the filter state exactly across pauses instead (for
 noise studies; replay is then exact only for identical timing).
 
+**Noise bursts** (a fault for robustness tests, e.g. vibration from a passing forklift or a
+noisy supply): :class:`NoiseBurst` multiplies the noise density by ``factor`` during a range of
+positions of one run (keyed by the World's context, as the noise streams are), so the burst
+draws the same normals as the quiet run and scales them: a position's noise σ becomes
+``factor``·σ, exactly what a ``factor``-fold density over the whole position gives.
+
 Simplifications: the deterministic part uses the table angle at the time the conversion is
 evaluated (the World exposes the angle *now*; acquisitions read a settled table) and ignores the
 RC lag of the signal; the ADS1100's own 4 µVp-p noise is neglected.
@@ -58,7 +64,7 @@ RC lag of the signal; the ADS1100's own 4 µVp-p noise is neglected.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,6 +200,38 @@ class AxisErrors:
             raise ValueError(f"scale_error {self.scale_error!r}: expected > −0.5")
 
 
+@dataclass(frozen=True)
+class NoiseBurst:
+    """Noise ``factor`` times the datasheet density during ``positions`` positions of ``run``
+    from ``first_position`` on (0-based, as the World's context (run, position) counts them)."""
+
+    run: int
+    first_position: int
+    positions: int = 1
+    factor: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.run < 0 or self.first_position < 0 or self.positions < 1:
+            raise ValueError("run and first_position must be ≥ 0 and positions ≥ 1")
+        if not (math.isfinite(self.factor) and self.factor >= 0):
+            raise ValueError(f"factor {self.factor!r}: expected a finite number ≥ 0")
+
+    def covers(self, context: tuple[int, ...]) -> bool:
+        """True if the acquisition context (run, position, ...) lies inside the burst."""
+        if len(context) < 2:
+            return False
+        run, position = context[0], context[1]
+        return run == self.run and \
+            self.first_position <= position < self.first_position + self.positions
+
+
+def burst_factor(bursts: Sequence[NoiseBurst], context: tuple[int, ...]) -> float:
+    """Noise multiplier in ``context``: the largest factor of the bursts covering it (1 where
+    none does)."""
+    covering = [b.factor for b in bursts if b.covers(context)]
+    return max(covering) if covering else 1.0
+
+
 class _WindowCoefficients:
     """Exact one-window transition of the OU noise (σ_x = 1): state decay, the Cholesky factor
     of (end state, window integral), and the window length."""
@@ -224,7 +262,8 @@ class Adxl203Axis:
     sensor temperature (default: 25 °C, no temperature drift). The differential input is
     ``Vout − reference_v`` with the reference at Vs/2 unless given (calibration.md §6.4).
     ``exact_gaps``: decay the noise state across pauses between conversions (see the module
-    doc; off by default so that contexts replay whatever the read timing).
+    doc; off by default so that contexts replay whatever the read timing). ``noise_bursts``:
+    :class:`NoiseBurst` faults (the attribute may also be set later, between contexts).
     """
 
     def __init__(self, world: World, *, unit: str, axis: str,
@@ -232,27 +271,26 @@ class Adxl203Axis:
                  g_mps2: float = STANDARD_GRAVITY_MPS2,
                  temperature_c: Callable[[float], float] | None = None,
                  reference_temperature_c: float = 25.0,
-                 reference_v: float | None = None, exact_gaps: bool = False) -> None:
+                 reference_v: float | None = None, exact_gaps: bool = False,
+                 noise_bursts: Sequence[NoiseBurst] = ()) -> None:
         self.world = world
         self.unit = str(unit)
         self.axis = str(axis)
-        self.errors = errors if errors is not None else AxisErrors()
         self.spec = spec if spec is not None else Adxl203Spec()
+        self.errors = errors if errors is not None else AxisErrors()
         if not 9.0 < g_mps2 < 10.5:
             raise ValueError(f"g_mps2 {g_mps2!r}: expected local gravity")
         self.g_mps2 = float(g_mps2)
         self.temperature_c = temperature_c
         self.reference_temperature_c = float(reference_temperature_c)
         self.reference_v = self.spec.zero_g_v if reference_v is None else float(reference_v)
-        e = self.errors
-        self._v_per_mps2 = (self.spec.sensitivity_v_per_g
-                            / ((1.0 + e.scale_error) * STANDARD_GRAVITY_MPS2))
-        self._phase_rad = math.radians(e.phase_deg + e.misalignment_deg)
         self._v_low = self.spec.swing_margin_v
         self._v_high = self.spec.vs_v - self.spec.swing_margin_v
         self._tau_s = self.spec.tau_s
         self._noisy = self.spec.noise_density_v_per_rthz > 0
         self._exact_gaps = bool(exact_gaps)
+        self.noise_bursts: tuple[NoiseBurst, ...] = tuple(noise_bursts)
+        self._burst = 1.0
         # stationary σ of the RC-filtered noise: n²·(1/(4τ))
         self._sigma_x_v = self.spec.noise_density_v_per_rthz / math.sqrt(4.0 * self._tau_s)
         self._coefficients: dict[float, _WindowCoefficients] = {}
@@ -263,6 +301,18 @@ class Adxl203Axis:
         self._index = 0
         self._x = 0.0
         self._t_end_s = -math.inf
+
+    @property
+    def errors(self) -> AxisErrors:
+        """The axis's true errors (settable, e.g. to give a built station's unit other errors)."""
+        return self._errors
+
+    @errors.setter
+    def errors(self, errors: AxisErrors) -> None:
+        self._errors = errors
+        self._v_per_mps2 = (self.spec.sensitivity_v_per_g
+                            / ((1.0 + errors.scale_error) * STANDARD_GRAVITY_MPS2))
+        self._phase_rad = math.radians(errors.phase_deg + errors.misalignment_deg)
 
     # --- deterministic part --------------------------------------------------------------
 
@@ -310,6 +360,7 @@ class Adxl203Axis:
     def _start_context(self, context: tuple[int, ...]) -> None:
         self._context = context
         self._gen = stream(self.world.seed, self.unit, self.axis, *context)
+        self._burst = burst_factor(self.noise_bursts, context)
         self._normals = []
         self._pos = 0
         self._index = 0
@@ -343,4 +394,4 @@ class Adxl203Axis:
         self._x = c.a * x + sigma * c.s1 * z1
         integral = c.b * x + sigma * (c.c21 * z1 + c.s2 * z2)
         self._t_end_s = t_start_s + duration_s
-        return integral / duration_s
+        return self._burst * integral / duration_s
