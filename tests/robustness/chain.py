@@ -29,8 +29,13 @@ they change the measurement, never the truth.
 **In spec** = every truth ≤ :data:`IN_SPEC_FRACTION` (80 %) of its limit (the remainder
 combined in quadrature with the chain's own residual noise :data:`NOISE_RESIDUAL_RMS_MPS2`);
 **out of spec** = some truth ≥ :data:`OUT_OF_SPEC_FRACTION` (120 %) of its limit (a bias: in
-every run). In between is a gray zone where neither verdict is false. A **false PASS** is an
-out-of-spec unit with verdict PASS; a **false FAIL** an in-spec unit with any other verdict.
+every sample window). In between is a gray zone where neither verdict is false. A **false
+PASS** is an out-of-spec unit with verdict PASS; a **false FAIL** an in-spec unit with any
+other verdict — except a *retest*, which a prototype disturbance check can ask for
+(:func:`disturbance_check`): it rejects nothing.
+
+Prototype checks proposed for ``harness/decision.py`` (docs/robustness.md, "Proposed code"):
+:func:`stuck_bits_check`, :func:`k2_fit_check`, :func:`disturbance_check`.
 """
 
 from __future__ import annotations
@@ -597,22 +602,30 @@ def k2_fit_check(outcome: Outcome) -> list[str]:
     return failed
 
 
-#: A position whose sample standard deviation exceeds this multiple of the axis's median over
-#: the acceptance is disturbed (16 correlated samples: the estimate's relative sd is ≈ 20 %, so
-#: an honest position reaches 2 × with probability ≈ 1e-7).
-DISTURBANCE_FACTOR = 2.0
+#: A position whose sample standard deviation exceeds this multiple of the quietest run's
+#: median is disturbed. Healthy axes reach at most 1.9 × (max over 364 positions of 30 drawn
+#: units: 16 correlated, quantised samples estimate a std to about 20 %).
+DISTURBANCE_FACTOR = 3.0
 
 
-def disturbed_positions(stds: Sequence[float], factor: float = DISTURBANCE_FACTOR) -> list[int]:
-    """Indices of positions whose sample std exceeds ``factor`` × the median (noise bursts)."""
-    if not stds:
+def disturbed_positions(stds_by_run: Sequence[Sequence[float]],
+                        factor: float = DISTURBANCE_FACTOR) -> list[tuple[int, int]]:
+    """(run index, position) of every position whose sample std exceeds ``factor`` × the
+    median of the quietest run (a noise burst; the quietest run is the reference so that bursts
+    covering most of the acceptance are still seen)."""
+    medians = [float(np.median(r)) for r in stds_by_run if len(r)]
+    if not medians or min(medians) <= 0:
         return []
-    s = np.asarray(stds, dtype=float)
-    median = float(np.median(s))
-    return [int(i) for i in np.flatnonzero(s > factor * median)] if median > 0 else []
+    ref = factor * min(medians)
+    return [(i, j) for i, r in enumerate(stds_by_run) for j, v in enumerate(r) if v > ref]
 
 
 def disturbance_check(outcome: Outcome) -> list[str]:
-    """``noise_stationarity``: no position's sample noise above twice the axis's median."""
-    return [f"{axis}:noise_stationarity" for axis, stds in outcome.stds.items()
-            if disturbed_positions(stds)]
+    """``noise_stationarity``: no position's sample noise above 3 × the quietest run's median."""
+    out = []
+    for axis, stds in outcome.stds.items():
+        per_run = len(outcome.angles_deg)
+        runs = [stds[i:i + per_run] for i in range(0, len(stds), per_run)]
+        if disturbed_positions(runs):
+            out.append(f"{axis}:noise_stationarity")
+    return out

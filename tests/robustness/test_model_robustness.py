@@ -10,8 +10,10 @@ every drawn number is an integer in a readable unit (percent of a limit, arc sec
 ...) so that a finding shrinks quickly to the smallest effect that still causes it.
 
 The magnitudes drawn are bounded by the **documented limits** of docs/robustness.md: below them
-the harness gives no false verdict, and these properties back that claim. The examples at the
-end of the module pin each known limit just above its documented magnitude.
+the harness gives no false verdict, and these properties back that claim. The properties named
+``..._with_the_proposed_...`` draw beyond those limits and judge with a prototype check
+(tests/robustness/chain.py) to show that the check removes the limit. The examples at the end
+of the module pin each known limit just above its documented magnitude.
 
 Examples per property: 4 in the ``default``/``ci`` profiles (derandomized, ~1 s each); the
 profile's own ``max_examples`` otherwise (``--hypothesis-profile=robustness``: 5000);
@@ -61,7 +63,8 @@ def _examples() -> int:
     env = os.environ.get("ROBUSTNESS_EXAMPLES")
     if env:
         return int(env)
-    profile = settings.default.max_examples
+    current = settings.default  # the loaded profile
+    profile = current.max_examples if current is not None else CI_EXAMPLES
     return profile if profile > 100 else CI_EXAMPLES
 
 
@@ -121,35 +124,24 @@ def pair(n: int) -> st.SearchStrategy[tuple[int, int]]:
 # --- the property ------------------------------------------------------------------------------
 
 
-#: A chi-square check that fails with the effect is the noise's doing if the baseline's p-value
-#: was already below this multiple of ``repeatability_p_min`` (the far tail of the noise).
-NOISE_TAIL_FACTOR = 10.0
+#: Other noise seeds on which a false verdict must recur to be the effect's doing.
+RECUR_SEEDS = (1009, 2003)
 
 
-def noise_explains(v: Verdict, b: Verdict) -> bool:
-    """Whether the baseline ``b`` (the same unit and noise seed without the effect) explains the
-    false verdict ``v``: it is judged the same way, or every check that fails with the effect is
-    a chi-square repeatability test already in the noise's far tail without it."""
-    if (b.false_pass, b.false_fail) == (v.false_pass, v.false_fail):
-        return True
-    if not v.false_fail or v.extra_failed:
-        return False
-    p_min = product_spec().repeatability_p_min
-    for name in v.outcome.failed:
-        if "repeatability_chi2_" not in name:
-            return False
-        p = b.outcome.checks.get(name, {}).get("value")
-        if p is None or p >= NOISE_TAIL_FACTOR * p_min:
-            return False
-    return True
+def _same(v: Verdict, b: Verdict) -> bool:
+    return (b.false_pass, b.false_fail) == (v.false_pass, v.false_fail)
 
 
 def check(s: Scenario, size: float, *, baseline: Scenario,
           extra: Sequence[ExtraCheck] = (), retest: Sequence[ExtraCheck] = ()) -> Verdict:
     """Run ``s`` and assert it gives no false verdict; ``size`` (0…1) is the effect's magnitude
-    relative to its bound, for ``target``. A false verdict that the ``baseline`` explains
-    (:func:`noise_explains`) is the noise's doing — the chi-square repeatability test's designed
-    false-reject rate, 0.1 % per parameter — not the effect's, and not a finding."""
+    relative to its bound, for ``target``.
+
+    Noise is not a finding: the chi-square test rejects a consistent unit with its designed
+    probability, and the convergence check rides on the last positions' noise, so ``target``
+    finds seeds on the edge. A false verdict counts only if the ``baseline`` (the same unit and
+    noise seed without the effect) is judged correctly *and* the false verdict recurs on one of
+    the noise seeds :data:`RECUR_SEEDS` (offset from the drawn one)."""
     note(f"scenario: {s!r}")
     v = evaluate(s, extra, retest)
     target(size, label="effect size")
@@ -159,10 +151,16 @@ def check(s: Scenario, size: float, *, baseline: Scenario,
     elif v.judgement.kind == "in":
         target(-margin, label="closeness to a false FAIL")
     note(v.describe())
-    if (v.false_pass or v.false_fail) and baseline != s:
-        b = evaluate(baseline, extra, retest)
-        if noise_explains(v, b):
-            note(f"explained by the noise: without the effect {b.describe()}")
+    if v.false_pass or v.false_fail:
+        if baseline != s:
+            b = evaluate(baseline, extra, retest)
+            if _same(v, b):
+                note(f"the noise's doing: without the effect {b.describe()}")
+                return v
+        others = [evaluate(replace(s, seed=s.seed + k), extra, retest) for k in RECUR_SEEDS]
+        if not any(_same(v, o) for o in others):
+            note("the noise's doing: the false verdict does not recur on other noise seeds: "
+                 + "; ".join(o.describe() for o in others))
             return v
     v.raise_if_false()
     return v
@@ -321,8 +319,8 @@ def test_noise_bursts(base: Base, seed: int, noise: tuple[NoiseBurst, ...]) -> N
 def test_noise_bursts_with_the_proposed_disturbance_check(base: Base, seed: int,
                                                           noise: tuple[NoiseBurst, ...]) -> None:
     """With the proposed ``noise_stationarity`` check (chain.disturbance_check: a position's
-    sample noise above 2 × the axis's median makes the verdict a retest), bursts of any factor
-    up to 100 give no false verdict."""
+    sample noise above 3 × the quietest run's median makes the verdict a retest), bursts of any
+    factor up to 100 give no false verdict."""
     check(scenario(base, seed, bursts=noise), _burst_size(noise, BURST_SEARCH_TENTHS),
           baseline=scenario(base, seed), retest=(disturbance_check,))
 
