@@ -414,13 +414,17 @@ class _Acquisition:
         self.due = ch._next_read_s
         self._record(reading, t)
 
+    def _start(self) -> None:
+        ch = self.ch
+        ch._write(self.config.encode(start=True), "conversion start")
+        self.t_start = ch._clock.now()
+        self.starting = False
+        self.due = self.t_start + self.period
+
     def _step_single(self) -> None:
         ch = self.ch
         if self.starting:
-            ch._write(self.config.encode(start=True), "conversion start")
-            self.t_start = ch._clock.now()
-            self.starting = False
-            self.due = self.t_start + self.period
+            self._start()
             return
         data = ch._read(self.config, "conversion poll", check=False)
         reading = ch._check(data, self.config)
@@ -430,12 +434,16 @@ class _Acquisition:
                 raise DeviceFault(ch.device, f"conversion still busy after "
                                              f"{t - self.t_start:.3f} s (ST/BSY never cleared; "
                                              f"limit {ch.busy_timeout_s:.3f} s)")
-            # poll often enough to lose little time, rarely enough not to load the bus
-            self.due = t + max(self.period / 16.0, 0.001)
+            # poll often enough to lose little time (a chip whose oscillator runs slow by a
+            # few % finishes just after the nominal period), rarely enough not to load the bus
+            self.due = t + max(self.period / 64.0, 0.0005)
             return
         self._record(reading, t)
-        self.starting = True
-        self.due = t
+        if self.done:
+            return
+        # start the next conversion at once: queued behind the other channels' polls, it
+        # would wait for all of them every cycle
+        self._start()
 
 
 def read_parallel(channels: Sequence[Ads1100], n: int) -> list[Samples]:

@@ -118,6 +118,9 @@ def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | 
             config = Cia402Config(node_id=p.get("node_id", int),
                                   counts_per_deg=p.get("counts_per_deg", float),
                                   tolerance_deg=p.get("tolerance_deg", float, 0.01),
+                                  velocity_deg_s=p.get("velocity_deg_s", float, None),
+                                  acceleration_deg_s2=p.get("acceleration_deg_s2", float,
+                                                            None),
                                   sdo_timeout_s=p.get("sdo_timeout_s", float, 0.3))
             interface = p.get("interface", str, "socketcan")
             channel = p.get("channel", str, "can0")

@@ -138,7 +138,8 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
                 _remount(station, mounting, run)
             previous_mounting = mounting
             for c in chans:
-                c.channel.configure(data_rate_sps=c.axis.data_rate_sps, pga=c.axis.pga)
+                c.channel.configure(data_rate_sps=c.axis.data_rate_sps, pga=c.axis.pga,
+                                    single_shot=plan.single_shot)
             for w in writers.values():
                 w.append("run_start", run=run, mounting=mounting, t_s=station.clock.now())
                 w.sync()

@@ -28,6 +28,10 @@ from harness.model import (
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,31}")
 STAGE_DRIVERS: tuple[str, ...] = ("zaber-ascii", "smc100", "cia402", "manual")
 PLAN_KINDS: tuple[str, ...] = ("sweep", "up-down", "full-circle", "list")
+#: How the ADS1100s are read: single-shot conversions started after the table has settled (no
+#: discarded conversion, no pacing margin, a stopped converter is detected), or continuous mode
+#: paced by time (the chip has no data-ready flag then).
+ADC_MODES: tuple[str, ...] = ("single-shot", "continuous")
 
 
 def _finite(v: Any) -> float | None:
@@ -164,13 +168,24 @@ class ProductSpec:
     limits: dict[str, Limit]
     guard_band_u: float
     repeatability_p_min: float
-    convergence_max_n: int
+    convergence_max_n: int | None
     convergence_tolerance_u: float
     compensation_rms_mps2: float
     compensation_factor: float
     sha256: str
     source: str
     content: dict[str, Any] = field(default_factory=dict)
+    #: the estimate must have converged within this fraction of a run's positions
+    convergence_max_fraction: float = 0.99
+    #: a run with fewer positions cannot show convergence (nor its absence): FAIL
+    convergence_min_positions: int = 30
+
+    def convergence_limit(self, positions: int) -> int:
+        """Largest acceptable ``converged_at`` for a run of ``positions`` measurements:
+        ``floor(max_fraction·positions)``, and at most ``max_n`` if the spec gives one (an
+        absolute limit written for one plan length would fail every longer plan)."""
+        limit = math.floor(self.convergence_max_fraction * positions + 1e-9)
+        return limit if self.convergence_max_n is None else min(limit, self.convergence_max_n)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -180,6 +195,8 @@ class ProductSpec:
             "repeatability_p_min": self.repeatability_p_min,
             "convergence_max_n": self.convergence_max_n,
             "convergence_tolerance_u": self.convergence_tolerance_u,
+            "convergence_max_fraction": self.convergence_max_fraction,
+            "convergence_min_positions": self.convergence_min_positions,
             "compensation_rms_mps2": self.compensation_rms_mps2,
             "compensation_factor": self.compensation_factor,
             "sha256": self.sha256,
@@ -209,7 +226,9 @@ def parse_product_spec(data: Mapping[str, Any], source: str, digest: str) -> Pro
     p_min = dec.number("repeatability_p_min", 1e-3, lo=1e-9, hi=0.5)
     dec.done()
     conv = top.table("convergence", {})
-    max_n = conv.integer("max_n", 90, lo=3, hi=100000)
+    max_n = conv.integer("max_n", lo=3, hi=100000) if conv.has("max_n") else None
+    max_fraction = conv.number("max_fraction", 0.99, lo=0.01, hi=1.0)
+    min_positions = conv.integer("min_positions", 30, lo=3, hi=100000)
     tol_u = conv.number("tolerance_u", 1.0, positive=True)
     conv.done()
     comp = top.table("compensation", {})
@@ -218,7 +237,7 @@ def parse_product_spec(data: Mapping[str, Any], source: str, digest: str) -> Pro
     comp.done()
     top.done()
     return ProductSpec(product, limits, guard, p_min, max_n, tol_u, comp_rms, factor, digest,
-                       source, dict(data))
+                       source, dict(data), max_fraction, min_positions)
 
 
 def load_product_spec(path: Path) -> ProductSpec:
@@ -261,12 +280,31 @@ class SlotConfig:
 
 @dataclass(frozen=True)
 class PlanConfig:
-    """The sweep: table angles in order, samples per position and settling (station s)."""
+    """The sweep: table angles in order, samples per position, settling after each move
+    (station s) and how the ADCs are read (:data:`ADC_MODES`)."""
 
     kind: str
     angles_deg: tuple[float, ...]
     samples: int
     settle_s: float
+    adc_mode: str = "single-shot"
+
+    @property
+    def single_shot(self) -> bool:
+        return self.adc_mode == "single-shot"
+
+
+@dataclass(frozen=True)
+class TableConfig:
+    """What the tilt table can do, for planning and for the station-time minimum: its travel
+    (degrees), top speed (deg/s), acceleration (deg/s², None: instant), and the controller's
+    in-position time after a move (s)."""
+
+    min_deg: float
+    max_deg: float
+    max_speed_deg_s: float
+    accel_deg_s2: float | None
+    in_position_s: float
 
 
 @dataclass(frozen=True)
@@ -281,6 +319,7 @@ class StationConfig:
     plan: PlanConfig
     runs: int
     mountings: tuple[str, ...]
+    table: TableConfig | None
     product_spec: Path
     reports_dir: Path
     key_file: Path | None
@@ -298,6 +337,9 @@ def _plan(t: _Table) -> PlanConfig:
         raise t.fail("kind", f"expected one of {', '.join(PLAN_KINDS)}, got {kind!r}")
     samples = t.integer("samples", 16, lo=1, hi=100000)
     settle = t.number("settle_s", 1.0, lo=0.0, hi=3600.0)
+    adc_mode = t.string("adc_mode", "single-shot")
+    if adc_mode not in ADC_MODES:
+        raise t.fail("adc_mode", f"expected one of {', '.join(ADC_MODES)}, got {adc_mode!r}")
     if kind == "list":
         raw = t.raw("angles_deg")
         if not isinstance(raw, list) or len(raw) < 3:
@@ -327,7 +369,19 @@ def _plan(t: _Table) -> PlanConfig:
         if len(angles) < 3:
             raise t.fail("step_deg", "the sweep has fewer than 3 positions")
     t.done()
-    return PlanConfig(kind, tuple(angles), samples, settle)
+    return PlanConfig(kind, tuple(angles), samples, settle, adc_mode)
+
+
+def _table(t: _Table) -> TableConfig:
+    lo = t.number("min_deg", lo=-360.0, hi=360.0)
+    hi = t.number("max_deg", lo=-360.0, hi=720.0)
+    if hi <= lo:
+        raise t.fail("max_deg", f"expected more than min_deg ({lo})")
+    speed = t.number("max_speed_deg_s", positive=True)
+    accel = t.number("accel_deg_s2", positive=True) if t.has("accel_deg_s2") else None
+    in_pos = t.number("in_position_s", 0.0, lo=0.0, hi=60.0)
+    t.done()
+    return TableConfig(lo, hi, speed, accel, in_pos)
 
 
 def _axis(t: _Table, mountings: tuple[str, ...]) -> AxisConfig:
@@ -390,6 +444,16 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
     if len(mountings) not in (1, runs):
         raise top.fail("mountings", f"expected 1 or {runs} (runs) entries, got {len(mountings)}")
     plan = _plan(top.table("plan", {}))
+    table: TableConfig | None = None
+    if top.has("table"):
+        tt = top.table("table")
+        table = _table(tt)
+        outside = [a for a in plan.angles_deg if not table.min_deg - 1e-9 <= a
+                   <= table.max_deg + 1e-9]
+        if outside:
+            raise tt.fail("max_deg" if outside[0] > table.max_deg else "min_deg",
+                          f"the plan goes to {outside[0]:g}°, outside the table's travel "
+                          f"[{table.min_deg:g}, {table.max_deg:g}]°")
     i2c = top.table("i2c", {})
     default_bus = i2c.integer("bus", 1, lo=0, hi=255)
     i2c.done()
@@ -426,8 +490,8 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
     top.done()
     return StationConfig(
         station_id=station_id, g_mps2=g, g_source=g_source, stage=stage, slots=tuple(slots),
-        plan=plan, runs=runs, mountings=mountings, product_spec=(base / spec).resolve(),
-        reports_dir=(base / reports).resolve(),
+        plan=plan, runs=runs, mountings=mountings, table=table,
+        product_spec=(base / spec).resolve(), reports_dir=(base / reports).resolve(),
         key_file=None if key is None else (base / key).resolve(), sha256=digest, source=source)
 
 

@@ -110,8 +110,14 @@ def analysis_checks(axis: str, a: AxisAnalysis, spec: ProductSpec) -> list[Check
     lim = spec.limits
     checks: list[Check] = []
     conv = a.converged_at
+    positions = min(f.n for f in a.fits)
+    # a short run converges "early" whatever the data: refuse to judge it instead
+    checks.append(_at_least("convergence_positions", axis, float(positions),
+                            float(spec.convergence_min_positions), "measurements",
+                            "enough measurements per run for the convergence check to mean "
+                            "anything"))
     checks.append(_at_most("convergence", axis, math.inf if conv is None else float(conv),
-                           float(spec.convergence_max_n), "measurements",
+                           float(spec.convergence_limit(positions)), "measurements",
                            f"estimate stays within {spec.convergence_tolerance_u:g} u of the "
                            "final one from this many measurements on, in every run"))
     for name in ("bias_mps2", "scale_error_ppm", "misalignment_deg"):

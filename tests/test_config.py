@@ -159,7 +159,9 @@ def test_example_product_loads() -> None:
     assert spec.limits["scale_error_ppm"].unit == "ppm"
     assert spec.limits["repeatability_misalignment_deg"].limit == 0.05
     assert (spec.guard_band_u, spec.repeatability_p_min) == (2.0, 0.001)
-    assert (spec.convergence_max_n, spec.convergence_tolerance_u) == (90, 1.0)
+    assert (spec.convergence_max_n, spec.convergence_tolerance_u) == (None, 1.0)
+    assert (spec.convergence_max_fraction, spec.convergence_min_positions) == (0.99, 30)
+    assert spec.convergence_limit(91) == 90 and spec.convergence_limit(181) == 179
     assert (spec.compensation_rms_mps2, spec.compensation_factor) == (0.003, 5.0)
     assert spec.content == _PRODUCT
     d = spec.to_dict()
@@ -199,9 +201,17 @@ def test_product_defaults() -> None:
          "compensation": {"rms_mps2": 0.01}}
     spec = parse_p(d)
     assert (spec.guard_band_u, spec.repeatability_p_min) == (2.0, 1e-3)
-    assert (spec.convergence_max_n, spec.convergence_tolerance_u) == (90, 1.0)
+    assert (spec.convergence_max_n, spec.convergence_tolerance_u) == (None, 1.0)
+    assert (spec.convergence_max_fraction, spec.convergence_min_positions) == (0.99, 30)
     assert spec.compensation_factor == 10.0
     assert all(lim.limit == 1.0 for lim in spec.limits.values())
+
+
+def test_convergence_limit_scales_with_the_plan_and_an_absolute_max_n_caps_it() -> None:
+    d = product()
+    d["convergence"] = {"max_n": 90, "max_fraction": 0.5}
+    spec = parse_p(d)
+    assert spec.convergence_limit(100) == 50 and spec.convergence_limit(400) == 90
 
 
 def test_i2c_default_bus_and_per_slot_bus() -> None:
@@ -598,6 +608,8 @@ BAD_PRODUCT: list[tuple[Path_, Any]] = [
     (("convergence", "max_n"), 90.0), (("convergence", "max_n"), False),
     (("convergence", "tolerance_u"), 0), (("convergence", "tolerance_u"), -1),
     (("convergence", "tolerance_u"), math.inf),
+    (("convergence", "max_fraction"), 0), (("convergence", "max_fraction"), 1.5),
+    (("convergence", "min_positions"), 2), (("convergence", "min_positions"), 30.0),
     (("compensation",), []), (("compensation", "rms_mps2"), 0),
     (("compensation", "rms_mps2"), "0.003"), (("compensation", "factor"), 0.5),
     (("compensation", "factor"), math.nan),
@@ -617,7 +629,9 @@ def test_missing_required_product_key(path: Path_) -> None:
 
 
 @pytest.mark.parametrize("path", [("decision",), ("convergence",), ("decision", "guard_band_u"),
-                                  ("decision", "repeatability_p_min"), ("convergence", "max_n"),
+                                  ("decision", "repeatability_p_min"),
+                                  ("convergence", "max_fraction"),
+                                  ("convergence", "min_positions"),
                                   ("convergence", "tolerance_u"), ("compensation", "factor")],
                          ids=shown)
 def test_optional_product_key(path: Path_) -> None:
@@ -750,7 +764,9 @@ ALL_KNOWN = {*STATION_KEYS, *PRODUCT_KEYS, *LIMIT_UNITS, "g_mps2", "latitude_deg
              "driver", "kind", "samples", "settle_s", "start_deg", "stop_deg", "step_deg",
              "angles_deg", "bus", "unit", "axis", "name", "address", "data_rate_sps", "pga",
              "vdd_v", "sensitivity_v_per_g", "phase_deg", "guard_band_u", "repeatability_p_min",
-             "max_n", "tolerance_u", "rms_mps2", "factor", "A", "B", "C", "D"}
+             "max_n", "max_fraction", "min_positions", "tolerance_u", "rms_mps2", "factor",
+             "A", "B", "C", "D", "adc_mode", "table", "min_deg", "max_deg", "max_speed_deg_s",
+             "accel_deg_s2", "in_position_s"}
 
 
 def mutate(data: st.DataObject, d: dict[str, Any]) -> tuple[str, Path_, Any]:
@@ -865,3 +881,40 @@ def test_fuzz_rendered_toml(data: st.DataObject) -> None:
     else:
         d = data.draw(st.dictionaries(KEYS, VALUES, max_size=6))
         check_outcome(parse_p, tomllib.loads(to_toml(d)), PSRC, PRODUCT_KEYS)
+
+
+# --- the table's motion and the ADC mode (station time, planner) -----------------------------
+
+
+def test_plan_reads_single_shot_by_default_and_continuous_on_request() -> None:
+    assert parse(station()).plan.adc_mode == "single-shot"
+    assert parse(station()).plan.single_shot
+    d = set_in(station(), ("plan", "adc_mode"), "continuous")
+    assert not parse(d).plan.single_shot
+    reject(set_in(station(), ("plan", "adc_mode"), "burst"), "plan.adc_mode")
+
+
+TABLE = {"min_deg": 0.0, "max_deg": 90.0, "max_speed_deg_s": 30.0, "accel_deg_s2": 120.0,
+         "in_position_s": 0.05}
+
+
+def test_table_section_is_optional_and_read_when_given() -> None:
+    assert parse(station()).table is None
+    t = parse(set_in(station(), ("table",), dict(TABLE))).table
+    assert t is not None and (t.min_deg, t.max_deg, t.max_speed_deg_s) == (0.0, 90.0, 30.0)
+    assert (t.accel_deg_s2, t.in_position_s) == (120.0, 0.05)
+    no_accel = {k: v for k, v in TABLE.items() if k not in ("accel_deg_s2", "in_position_s")}
+    t = parse(set_in(station(), ("table",), no_accel)).table
+    assert t is not None and t.accel_deg_s2 is None and t.in_position_s == 0.0
+
+
+@pytest.mark.parametrize(("key", "value"), [("min_deg", "0"), ("max_deg", -10.0),
+                                            ("max_speed_deg_s", 0.0), ("accel_deg_s2", -1.0),
+                                            ("in_position_s", math.inf), ("speed", 1.0)])
+def test_bad_table_values_are_named(key: str, value: Any) -> None:
+    reject(set_in(station(), ("table",), {**TABLE, key: value}), f"table.{key}")
+
+
+def test_a_plan_outside_the_tables_travel_is_refused() -> None:
+    d = set_in(station(), ("table",), {**TABLE, "max_deg": 60.0})
+    assert "outside the table's travel" in reject(d, "table.max_deg")

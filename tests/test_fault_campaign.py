@@ -64,8 +64,8 @@ class Row:
     """One campaign row: ``fault`` (spec without the position) injected at ``at`` (RUN:POSITION)
     on ``stage``. ``expect`` is the verdict; ``says`` a text the verdict reason must contain
     (besides the device); ``kind`` "transient", "persistent" or "known limit";
-    ``single_shot`` reads the ADCs in single-shot mode (test-only wiring, see
-    :func:`_single_shot_channel`)."""
+    ``continuous`` reads the ADCs in continuous mode instead of the plan's default single-shot
+    (test-only wiring, see :func:`_continuous_channel`)."""
 
     stage: str
     fault: str
@@ -73,7 +73,7 @@ class Row:
     kind: str
     expect: str
     says: str
-    single_shot: bool = False
+    continuous: bool = False
     note: str = ""
     fails: str = ""  # a check the passport must show failed (FAIL rows)
 
@@ -97,7 +97,7 @@ class Row:
 
     @property
     def id(self) -> str:
-        mode = "-single-shot" if self.single_shot else ""
+        mode = "-continuous" if self.continuous else ""
         return f"{self.stage}:{self.fault}{mode}@{self.at}"
 
 
@@ -164,8 +164,7 @@ STATION = [
     for row in (
         Row(stage, "adc-nack", MID, T, "PASS", ""),
         Row(stage, "adc-nack,count=inf", EARLY, P, "ERROR", "no acknowledge"),
-        Row(stage, "adc-stuck-busy", EARLY, P, "ERROR", "ST/BSY never cleared",
-            single_shot=True),
+        Row(stage, "adc-stuck-busy", EARLY, P, "ERROR", "ST/BSY never cleared"),
         Row(stage, "input-saturated", EARLY, P, "FAIL", "scale factor",
             fails="samples_saturated",
             note="measured, out of limits: samples_saturated fails; the reason names the fit"),
@@ -173,11 +172,12 @@ STATION = [
     )
 ]
 KNOWN_LIMITS = [
-    Row("zaber-ascii", "adc-stuck-busy", "1:1", K, "FAIL", "scale factor",
+    Row("zaber-ascii", "adc-stuck-busy", "1:1", K, "FAIL", "scale factor", continuous=True,
         note="continuous mode: the driver cannot see a stopped converter; the fit rejects "
              "a constant channel"),
-    Row("zaber-ascii", "adc-stuck-busy", "4:91", K, "PASS", "",
-        note="continuous mode, last position: the repeated conversion goes unnoticed"),
+    Row("zaber-ascii", "adc-stuck-busy", "4:91", K, "PASS", "", continuous=True,
+        note="continuous mode, last position: the repeated conversion goes unnoticed; "
+             "single-shot reading, the default, makes it ERROR"),
 ]
 ROWS: list[Row] = [*ZABER, *SMC100, *CIA402, *STATION,
                    Row("manual", "interrupt", EARLY, P, "INCOMPLETE", "interrupt"),
@@ -207,16 +207,16 @@ class Outcome:
     output: str = field(default="", repr=False)
 
 
-class _SingleShotAds1100(Ads1100):
-    """Test-only wiring: the same driver, configured in single-shot mode whatever the station
-    asks (the station file has no mode key; the acquisition configures continuous mode)."""
+class _ContinuousAds1100(Ads1100):
+    """Test-only wiring: the same driver, configured in continuous mode whatever the plan asks
+    (``harness accept --sim`` has no option for the simulated plan's ``adc_mode``)."""
 
     def configure(self, *, data_rate_sps: int, pga: int, single_shot: bool = False) -> None:
-        super().configure(data_rate_sps=data_rate_sps, pga=pga, single_shot=True)
+        super().configure(data_rate_sps=data_rate_sps, pga=pga, single_shot=False)
 
 
-def _single_shot_channel(bus: Any, bus_number: int, address: int, clock: Clock) -> Ads1100:
-    return _SingleShotAds1100(bus, address, clock, bus_number=bus_number)
+def _continuous_channel(bus: Any, bus_number: int, address: int, clock: Clock) -> Ads1100:
+    return _ContinuousAds1100(bus, address, clock, bus_number=bus_number)
 
 
 def _no_fsync(fd: object) -> None:
@@ -249,9 +249,9 @@ def run_row(row: Row) -> Outcome:
     with tempfile.TemporaryDirectory(prefix="fault_campaign_") as tmp, \
             contextlib.ExitStack() as stack:
         stack.enter_context(mock.patch.object(sim_station, "build_sim_station", build))
-        if row.single_shot:
+        if row.continuous:
             stack.enter_context(mock.patch.object(fixture_station, "build_channel",
-                                                  _single_shot_channel))
+                                                  _continuous_channel))
         out = io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
             code = main(["accept", "--sim", "--sim-units", "1", "--sim-stage", row.stage,
@@ -516,7 +516,7 @@ def render_table(outcomes: dict[str, Outcome]) -> str:
     ]
     for n, row in enumerate(ROWS, 1):
         o = outcomes[row.id]
-        fault = f"`{row.fault}`" + (" (single-shot ADC)" if row.single_shot else "")
+        fault = f"`{row.fault}`" + (" (continuous-mode ADC)" if row.continuous else "")
         message = "—" if o.verdict == "PASS" else normalize(o.reason)
         if row.note:
             message = f"{message} *({row.note})*"

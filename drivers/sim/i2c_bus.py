@@ -13,6 +13,11 @@ it reproduces (hardware.md §4.3):
   it acknowledges; nobody acknowledging is a NACK;
 - more than 42 messages (I2C_RDWR_IOCTL_MAX_MSGS) or a message over 8192 bytes is EINVAL.
 
+Timing: given a Clock, every message occupies the bus for its bits at ``bitrate_hz`` (START,
+address and data bytes of 9 bits with the acknowledge, STOP; 100 kHz standard mode: 0.2 ms for
+the ADS1100's one-byte write, 0.38 ms for its three-byte read), so reading a plate costs the
+station time it costs on the wire; without a Clock transfers take no time.
+
 Fault injection (:meth:`SimI2cBus.inject_nack`): the next N transfers to an address NACK, or all
 of them until cleared, with a chosen errno (121, 6 ENXIO or 5 EIO, as adapters differ).
 
@@ -45,6 +50,7 @@ from smbus2.smbus2 import (
     i2c_rdwr_ioctl_data,
 )
 
+from drivers.base import Clock
 from drivers.i2c import I2cBus
 
 GENERAL_CALL_ADDRESS = 0x00
@@ -94,8 +100,13 @@ class SimI2cBus:
     kernel's adapter lock). ``record`` keeps the last ``log_size`` messages in
     :attr:`transactions`."""
 
-    def __init__(self, number: int = 1, *, record: bool = False, log_size: int = 100_000) -> None:
+    def __init__(self, number: int = 1, *, record: bool = False, log_size: int = 100_000,
+                 clock: Clock | None = None, bitrate_hz: float = 100_000.0) -> None:
+        if not bitrate_hz > 0:
+            raise ValueError(f"bitrate_hz {bitrate_hz!r}: expected a positive rate")
         self.number = int(number)
+        self._clock = clock
+        self.bitrate_hz = float(bitrate_hz)
         self._devices: dict[int, I2cDevice] = {}
         self._nacks: dict[int, _Nack] = {}
         self._lock = threading.RLock()
@@ -163,10 +174,17 @@ class SimI2cBus:
             for m in i2c_msgs:
                 self._one(m)
 
+    def message_time_s(self, n_bytes: int) -> float:
+        """Time one message of ``n_bytes`` data bytes holds the bus, seconds."""
+        return (2 + 9 * (1 + n_bytes)) / self.bitrate_hz
+
     def _one(self, m: i2c_msg) -> None:
         self.message_count += 1
         address = int(m.addr)
         n = int(m.len)
+        if self._clock is not None:
+            # the device acts on the message when its last byte is through
+            self._clock.sleep(self.message_time_s(n))
         is_read = bool(int(m.flags) & I2C_M_RD)
         kind = "R" if is_read else "W"
         written = b"" if is_read else ctypes.string_at(m.buf, n)

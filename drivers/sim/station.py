@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,22 +57,28 @@ class SimStation:
     stage_table: dict[str, Any]
     operator: Operator | None
     stage_sim: Any
+    #: the ``[table]`` of the station file: travel and motion of the simulated stage
+    table_limits: dict[str, float] = field(default_factory=dict)
     closers: list[Callable[[], None]] = field(default_factory=list)
 
     def station_table(self, *, product_spec: str, reports_dir: str, runs: int = 4,
-                      plan: dict[str, Any] | None = None) -> dict[str, Any]:
-        """A station file's content for this plate (the embedded default station)."""
+                      plan: dict[str, Any] | None = None, data_rate_sps: int = 8,
+                      mountings: Sequence[str] | None = None) -> dict[str, Any]:
+        """A station file's content for this plate (the embedded default station); ``plan``
+        (a ``[plan]`` table), ``data_rate_sps`` and ``mountings`` replace the defaults."""
         slots = []
         for rig in self.rigs:
             slots.append({
                 "unit": rig.unit.serial, "bus": rig.bus_number,
-                "axis": [{"name": c.axis, "address": c.address, "data_rate_sps": 8, "pga": 1,
+                "axis": [{"name": c.axis, "address": c.address, "data_rate_sps": data_rate_sps,
+                          "pga": 1,
                           "vdd_v": 5.0, "sensitivity_v_per_g": 1.0,
                           "phase_deg": c.sensor.errors.phase_deg} for c in rig.channels],
             })
-        return {
+        table: dict[str, Any] = {
             "station_id": "sim",
             "stage": dict(self.stage_table),
+            "table": dict(self.table_limits),
             "runs": runs,
             "plan": plan if plan is not None else {"kind": "sweep", "start_deg": 0.0,
                                                    "stop_deg": 90.0, "step_deg": 1.0,
@@ -82,6 +88,9 @@ class SimStation:
             "product_spec": product_spec,
             "reports_dir": reports_dir,
         }
+        if mountings is not None:
+            table["mountings"] = list(mountings)
+        return table
 
     def bus(self, number: int) -> SimI2cBus:
         return self.buses[number]
@@ -365,9 +374,13 @@ def _serve(device: Any, prefix: str, use_pty: bool, closers: list[Callable[[], N
 
 def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-ascii",
                       faulty: Sequence[str] = (), time_scale: float | None = None,
-                      use_pty: bool = True) -> SimStation:
+                      use_pty: bool = True, motion: Mapping[str, Any] | None = None
+                      ) -> SimStation:
     """A simulated plate of ``n_units`` units (SIM-0001…) on ``stage``; ``faulty`` serials get
-    errors outside the product limits."""
+    errors outside the product limits. ``motion`` (a station file's ``[table]``: ``min_deg``,
+    ``max_deg``, ``max_speed_deg_s``, ``accel_deg_s2``, ``in_position_s``) replaces the
+    simulated table's travel and the motorised stages' motion (the manual stage's operator
+    keeps their own pace)."""
     if stage not in SIM_STAGES:
         raise ValueError(f"sim stage {stage!r}: expected one of {', '.join(SIM_STAGES)}")
     if not 1 <= n_units <= 32:
@@ -381,18 +394,28 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
     world = World(clock, seed=seed)
     units = draw_units(n_units, seed, prefix=SIM_PREFIX,
                        faulty=[serials.index(s) for s in faulty])
-    buses = {n: SimI2cBus(n) for n in range(1, (n_units - 1) // UNITS_PER_BUS + 2)}
+    buses = {n: SimI2cBus(n, clock=clock)
+             for n in range(1, (n_units - 1) // UNITS_PER_BUS + 2)}
     rigs = attach_plate(world, list(buses.values()), units)
     closers: list[Callable[[], None]] = []
     operator: Operator | None = None
     stage_sim: Any
+    # the paper's tilt table: 0…90°; the motion is the stage simulator's own unless given
+    limits: dict[str, Any] = {"min_deg": 0.0, "max_deg": 90.0}
+    given = dict(motion or {})
     if stage == "zaber-ascii":
-        stage_sim = ZaberSimulator(clock, world, speed_deg_s=30.0)
+        m = {"max_speed_deg_s": 30.0, "accel_deg_s2": 120.0, "in_position_s": 0.05, **given}
+        stage_sim = ZaberSimulator(clock, world, speed_deg_s=m["max_speed_deg_s"],
+                                   accel_deg_s2=m.get("accel_deg_s2"),
+                                   settle_s=m["in_position_s"])
         url = _serve(stage_sim, "zaber", use_pty, closers)
         table: dict[str, Any] = {"driver": "zaber-ascii", "url": url, "device": 1, "axis": 1,
                                  "deg_per_step": DEFAULT_DEG_PER_STEP, "timeout_s": 0.5}
     elif stage == "smc100":
-        stage_sim = Smc100Simulator(clock, world)
+        m = {"max_speed_deg_s": 20.0, "accel_deg_s2": 80.0, "in_position_s": 0.05, **given}
+        stage_sim = Smc100Simulator(clock, world, velocity_deg_s=m["max_speed_deg_s"],
+                                    acceleration_deg_s2=m.get("accel_deg_s2") or 1e6,
+                                    settle_s=m["in_position_s"])
         url = _serve(stage_sim, "smc100", use_pty, closers)
         table = {"driver": "smc100", "url": url, "address": 1, "timeout_s": 0.5}
     elif stage == "cia402":
@@ -400,15 +423,22 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
         stage_sim = Cia402DriveSim.start(channel, clock=clock, world=world, node_id=5,
                                          counts_per_deg=1000.0)
         closers.append(stage_sim.close)
+        m = {"max_speed_deg_s": 30.0, "accel_deg_s2": 120.0, "in_position_s": 0.0, **given}
         table = {"driver": "cia402", "interface": "virtual", "channel": channel, "node_id": 5,
-                 "counts_per_deg": 1000.0}
+                 "counts_per_deg": 1000.0, "velocity_deg_s": m["max_speed_deg_s"],
+                 "acceleration_deg_s2": m.get("accel_deg_s2") or 1e6}
     else:
         stage_sim = _StationOperator(world, settle_s=5.0,
                                      inclinometer_resolution_deg=0.001)
         operator = stage_sim
+        # a person takes the operator's 5 s per setting, whatever the distance
+        m = {**given, "max_speed_deg_s": 1000.0, "in_position_s": 5.0}
+        m.pop("accel_deg_s2", None)
         table = {"driver": "manual", "mode": "read-back", "tolerance_deg": 0.2,
                  "model": "simulated manual tilt fixture"}
-    return SimStation(clock, world, units, rigs, buses, table, operator, stage_sim, closers)
+    limits.update({k: v for k, v in m.items() if v is not None})
+    return SimStation(clock, world, units, rigs, buses, table, operator, stage_sim, limits,
+                      closers)
 
 
 class WorldFollowingOperator(Operator):

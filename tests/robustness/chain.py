@@ -43,7 +43,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import re
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -133,9 +132,10 @@ class RepeatingRamp:
         return 25.0 + self.amplitude_c * (x - math.floor(x))
 
 
-#: Station time from one run's start to the next on the simulated Zaber stage (every run takes
-#: exactly as long): the paper's sweep, and the up-and-down sweep 0→90→0.
-RUN_PERIOD_S = {"sweep": 319.22625, "up-down": 628.31875}
+#: Station time from a position of one run to the same position of the next on the simulated
+#: Zaber stage (single-shot reading; every run repeats the same timing): the paper's sweep, and
+#: the up-and-down sweep 0→90→0.
+RUN_PERIOD_S = {"sweep": 298.81842, "up-down": 587.98582}
 
 
 @dataclass(frozen=True)
@@ -207,17 +207,6 @@ def product_spec() -> ProductSpec:
     return _SPEC
 
 
-def _spec_for_positions(n: int) -> str:
-    """The simulated product spec with the convergence limit set to ``n`` measurements: the
-    spec's 90 is tuned to the paper's 91 positions, and an ideal unit on the 181-position
-    up-and-down sweep converges only at ~174 (the check reads the last few positions)."""
-    text = SIM_SPEC.read_text(encoding="utf-8")
-    out, count = re.subn(r"(?m)^max_n = \d+", f"max_n = {n}", text)
-    if count != 1:
-        raise ValueError(f"{SIM_SPEC}: expected one convergence max_n")
-    return out
-
-
 def run_scenario(s: Scenario) -> Outcome:
     """Acquire the scenario's unit on a one-unit plate (the paper's plan, 4 runs) and return
     its passport's verdict and checks with what the truth needs from the journal."""
@@ -244,10 +233,9 @@ def run_scenario(s: Scenario) -> Outcome:
         root = Path(tmp)
         plan, spec_path = None, SIM_SPEC
         if s.plan != "sweep":
+            # the spec's convergence limit is a fraction of the plan, so it fits 181 positions
             plan = {"kind": s.plan, "start_deg": 0.0, "stop_deg": 90.0, "step_deg": 1.0,
                     "samples": SIM_SAMPLES, "settle_s": SIM_SETTLE_S}
-            spec_path = root / "spec.toml"
-            spec_path.write_text(_spec_for_positions(181), encoding="utf-8")
         table = sim.station_table(product_spec=str(spec_path), reports_dir=str(root),
                                   plan=plan)
         cfg = parse_station(table, "simulated station", sha256_hex(canonical_bytes(table)), root)

@@ -72,8 +72,8 @@ FUZZ = settings(max_examples=_examples(), deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 #: Station time of one run of the paper's plan on the simulated Zaber stage (the 4 runs take
-#: 1273.6 s of station time with homing), used to state drift per run.
-RUN_S = 318.0
+#: 1193 s of station time), used to state drift per run.
+RUN_S = 298.8
 ARCSEC_DEG = 1.0 / 3600.0
 MG = 1e-3 * G
 
@@ -174,7 +174,7 @@ K2_E4_PER_G = bound(45, 300)
 K2_SEARCH_E4_PER_G = 300
 #: Cross-axis sensitivity in ‰ (datasheet: 15 typ, 30 max).
 CROSS_AXIS_PERMILLE = bound(50, 300)
-#: Linear offset drift in µg per run (319 s), and the offset excursion of a thermal cycle
+#: Linear offset drift in µg per run (299 s), and the offset excursion of a thermal cycle
 #: (tempco × 5 °C amplitude) in µg.
 DRIFT_UG_PER_RUN = bound(10, 20000)
 THERMAL_UG = bound(10, 20000)
