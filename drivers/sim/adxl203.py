@@ -71,12 +71,16 @@ import numpy as np
 
 from drivers.sim.noise import stream
 from drivers.sim.world import World
+
+# the chain's noise model is shared with the planner (re-exported for the simulator's users)
+from harness.chainnoise import NOISE_DENSITY_V_PER_RTHZ as NOISE_DENSITY_V_PER_RTHZ
+from harness.chainnoise import R_FILTER_OHM as R_FILTER_OHM
+from harness.chainnoise import enbw_hz as enbw_hz
+from harness.chainnoise import filter_f3db_hz as filter_f3db_hz
+from harness.chainnoise import lag_correlation as lag_correlation
+from harness.chainnoise import sample_noise_v as sample_noise_v
 from harness.model import STANDARD_GRAVITY_MPS2
 
-#: Datasheet noise density at the output, V/√Hz (110 µg/√Hz at 1 V/g, constant in volts).
-NOISE_DENSITY_V_PER_RTHZ = 110e-6
-#: Internal filter resistor in series with the Cx/Cy pin, ohms.
-R_FILTER_OHM = 32.0e3
 _BLOCK_SAMPLES = 1024  # conversions per block of pre-drawn normals
 _GAP_EPS_S = 1e-9  # float noise in back-to-back window times is not a gap
 
@@ -88,38 +92,6 @@ def sensitivity_v_per_g(vs_v: float, *, at_5v_v_per_g: float = 1.000,
         raise ValueError(f"vs_v {vs_v!r}: expected a positive voltage")
     p = math.log(at_3v_v_per_g / at_5v_v_per_g) / math.log(3.0 / 5.0)
     return float(at_5v_v_per_g * (vs_v / 5.0) ** p)
-
-
-def filter_f3db_hz(capacitance_f: float, r_filter_ohm: float = R_FILTER_OHM) -> float:
-    """−3 dB bandwidth of the output filter, 1/(2π·R·C), Hz."""
-    return 1.0 / (2.0 * math.pi * r_filter_ohm * capacitance_f)
-
-
-def enbw_hz(tau_s: float, window_s: float) -> float:
-    """Effective noise bandwidth of an RC low-pass (τ) followed by a boxcar average over
-    ``window_s``: ∫₀^∞ |H_RC|²·sinc²(f·T) df in closed form, Hz (one-sided)."""
-    if not (tau_s >= 0 and window_s > 0):
-        raise ValueError("tau_s must be ≥ 0 and window_s > 0")
-    if tau_s == 0:
-        return 0.5 / window_s
-    u = window_s / tau_s
-    return 0.5 / window_s - tau_s * (-math.expm1(-u)) / (2.0 * window_s**2)
-
-
-def sample_noise_v(density_v_per_rthz: float, tau_s: float, window_s: float) -> float:
-    """Standard deviation of one conversion's mean noise, volts: n·√ENBW_eff."""
-    return density_v_per_rthz * math.sqrt(enbw_hz(tau_s, window_s))
-
-
-def lag_correlation(tau_s: float, window_s: float, lag: int = 1) -> float:
-    """Correlation of window averages ``lag`` windows apart (back-to-back windows)."""
-    if lag == 0:
-        return 1.0
-    if tau_s == 0:
-        return 0.0
-    u = window_s / tau_s
-    a = math.exp(-u)
-    return (-math.expm1(-u)) ** 2 * a ** (abs(lag) - 1) / (2.0 * (u - 1.0 + a))
 
 
 @dataclass(frozen=True)
