@@ -38,6 +38,9 @@ def register(sub: Any) -> None:
                    help="inject a simulator fault at that run and position (1-based)")
     p.add_argument("--sim-time-scale", type=float, metavar="X",
                    help="X station seconds per wall-clock second (default: as fast as possible)")
+    p.add_argument("--sim-plan", metavar="FILE",
+                   help="plan file for the simulated station (written by harness plan "
+                        "--write-plan; default: the paper's plan)")
     p.add_argument("-v", "--verbose", action="store_true", help="pytest's per-test output")
     p.set_defaults(func=run_accept)
 
@@ -81,6 +84,8 @@ def _pytest_args(args: argparse.Namespace) -> list[str]:
             out += ["--sim-fault", f]
         if args.sim_time_scale is not None:
             out += ["--sim-time-scale", str(args.sim_time_scale)]
+        if args.sim_plan is not None:
+            out += ["--sim-plan", args.sim_plan]
     return out
 
 

@@ -499,3 +499,51 @@ def load_station(path: Path) -> StationConfig:
     data, raw = _load_toml(path, "station file")
     return parse_station(data, str(path), sha256_hex(raw), path.resolve().parent)
 
+
+
+# ---------------------------------------------------------------------------------------------
+# Plan files: a station's [plan] and data rate on their own (written by ``harness plan``)
+
+
+@dataclass(frozen=True)
+class PlanFile:
+    """A ``[plan]`` table (as a station file has it) and the data rate of every axis."""
+
+    plan: dict[str, Any]
+    data_rate_sps: int
+    source: str
+
+
+def parse_plan_file(data: Mapping[str, Any], source: str) -> PlanFile:
+    top = _Table(source, "", dict(data))
+    rate = top.integer("data_rate_sps", 8)
+    if rate not in ADS1100_MIN_CODE:
+        raise top.fail("data_rate_sps", f"expected one of 8, 16, 32, 128, got {rate}")
+    raw = top.raw("plan")
+    if not isinstance(raw, dict):
+        raise top.fail("plan", f"expected a table, got {raw!r}")
+    _plan(_Table(source, "plan", raw))  # checked here, so errors name this file
+    top.done()
+    return PlanFile(dict(raw), rate, source)
+
+
+def load_plan_file(path: Path) -> PlanFile:
+    data, _ = _load_toml(path, "plan file")
+    return parse_plan_file(data, str(path))
+
+
+def plan_file_text(plan: Mapping[str, Any], data_rate_sps: int, comment: str = "") -> str:
+    """TOML text of a plan file (numbers, strings and lists of numbers only)."""
+    def value(v: Any) -> str:
+        if isinstance(v, bool) or not isinstance(v, int | float | str | list):
+            raise InputError(f"plan file: cannot write {v!r}")
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(float(v)) if isinstance(v, float) else str(v)
+
+    lines = [f"# {line}" for line in comment.splitlines()]
+    lines += [f"data_rate_sps = {int(data_rate_sps)}", "", "[plan]"]
+    lines += [f"{k} = {value(v)}" for k, v in plan.items()]
+    return "\n".join(lines) + "\n"

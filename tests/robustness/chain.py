@@ -40,12 +40,10 @@ Prototype checks proposed for ``harness/decision.py`` (docs/robustness.md, "Prop
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -53,6 +51,7 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtr
 
+from benchmarks.nofsync import no_fsync
 from drivers.base import VirtualClock
 from drivers.sim.adxl203 import Adxl203Axis, AxisErrors, NoiseBurst
 from drivers.sim.station import SIM_SAMPLES, SIM_SETTLE_S, build_sim_station
@@ -157,23 +156,6 @@ class Scenario:
 
 
 # --- running it --------------------------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def no_fsync() -> Iterator[None]:
-    """Skip os.fsync/os.fdatasync while the plate runs (restored afterwards). The journals are
-    still written and read back; only the wait for the disk is skipped (~27 % of a plate)."""
-    saved = os.fsync, os.fdatasync
-
-    def skip(fd: Any) -> None:
-        del fd
-
-    os.fsync = skip
-    os.fdatasync = skip
-    try:
-        yield
-    finally:
-        os.fsync, os.fdatasync = saved
 
 
 @dataclass(frozen=True)
