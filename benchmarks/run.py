@@ -196,7 +196,9 @@ def summary(outcomes: dict[str, Outcome]) -> dict[str, Any]:
         "efficiency": eff["efficiency"] if eff is not None else None,
         "station_time": ({k: station.get(k) for k in station_keys}
                          if station is not None else None),
-        "planner": ({"speedup_vs_paper": planner["speedup_vs_paper"]}
+        "planner": ({k: planner.get(k) for k in ("speedup_vs_paper",
+                                                 "predicted_speedup_vs_paper",
+                                                 "all_confirmed")}
                     if planner is not None else None),
     }
 

@@ -218,6 +218,8 @@ class Ads1100(Channel):
             raise InputError(f"busy_timeout_periods {busy_timeout_periods!r}: expected ≥ 1.5")
         self._bus = bus
         self._address = address
+        self._read_msg = i2c_msg.read(address, 3)
+        self._write_msgs: dict[int, i2c_msg] = {}
         self._clock = clock
         self._bus_number = bus_number
         self._device = device_name(bus_number, address)
@@ -341,10 +343,15 @@ class Ads1100(Channel):
                                                f"attempts ({describe_oserror(last)})")
 
     def _write(self, byte: int, operation: str) -> None:
-        self._transfer(i2c_msg.write(self._address, [byte]), operation)
+        # one message per configuration byte, built once: a plate's single-shot reading sends
+        # one per conversion and channel
+        msg = self._write_msgs.get(byte)
+        if msg is None:
+            msg = self._write_msgs[byte] = i2c_msg.write(self._address, [byte])
+        self._transfer(msg, operation)
 
     def _read(self, config: Ads1100Config, operation: str, *, check: bool = True) -> bytes:
-        msg = i2c_msg.read(self._address, 3)
+        msg = self._read_msg  # reused: its bytes are copied out before the next transfer
         self._transfer(msg, operation)
         data = ctypes.string_at(msg.buf, 3)
         if check:

@@ -190,6 +190,7 @@ def _text(result: PlanResult, out: dict[str, Any]) -> str:
                      + ("targets met" if sim["proposal_meets_targets"] else "targets NOT met"))
         if prop["failed_checks"]:
             lines.append("failed checks: " + ", ".join(prop["failed_checks"]))
+        lines += [f"note: {n}" for n in prop["notes"]]
     lines.append("")
     lines.append("[plan] for the station file:")
     pt = result.proposal.plan_table()

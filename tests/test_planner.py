@@ -237,3 +237,13 @@ def test_a_bad_plan_file_is_one_line_naming_the_key(tmp_path: Path, text: str, n
     out = capsys.readouterr()
     assert code == 2
     assert f"{path}: {names}" in out.err and out.err.strip().count("\n") == 0
+
+
+def test_a_reversal_station_keeps_its_mountings_and_pays_for_remounting() -> None:
+    cfg = dataclasses.replace(sim_config(), mountings=("A", "B", "A", "B"))
+    r = plan(cfg, SPEC, Targets(bias_mps2=1.5e-3), rates=(8,))
+    assert r.proposal.mountings == ("A", "B", "A", "B")
+    assert r.proposal.station_time.remount_s == 4 * 60.0
+    assert r.paper.station_time.remount_s == 4 * 60.0
+    with pytest.raises(InputError, match="mounting A only"):
+        simulate(cfg, SPEC, r.proposal)

@@ -207,13 +207,15 @@ class SimI2cBus:
                 raise RuntimeError(f"device at 0x{address:02x} answered {len(data)} of {n} bytes")
             if n:
                 ctypes.memmove(m.buf, data, n)
-            self._log(kind, address, data)
+            if self.transactions is not None:
+                self._log(kind, address, data)
             return
         acked = device.i2c_write(written)
         if acked < n:
             self._log(kind, address, written, ok=False)
             raise _oserror(errno.EREMOTEIO)
-        self._log(kind, address, written)
+        if self.transactions is not None:  # the common path of a plate's reads: no call
+            self._log(kind, address, written)
 
     def _general_call(self, is_read: bool, written: bytes) -> None:
         if is_read or not self._devices:
