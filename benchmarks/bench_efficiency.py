@@ -76,6 +76,7 @@ from harness.chainnoise import position_mean_sigma_codes, rounding_floor  # noqa
 from harness.config import load_product_spec  # noqa: E402
 from harness.fit import STANDARD_MOUNTINGS, FitResult, fit  # noqa: E402
 from harness.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code  # noqa: E402
+from harness.planner import clustered_angles  # noqa: E402
 from harness.stats import TRACKED, repeatability  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
@@ -196,6 +197,10 @@ def designs() -> dict[str, Design]:
         "d-optimal": _design("d-optimal", np.repeat([0.0, 45.0, 90.0], [30, 31, 30]), "A",
                              "0…90°", "0/45/90°, the paper's total samples (91 dwells) spread "
                              "30/31/30 over the three angles"),
+        "clustered-36": _design("clustered-36", clustered_angles(0.0, 90.0, 36) or (), "A",
+                                "0…90°", "the planner's design for the paper's precision on "
+                                "the simulated station: 36 angles, 12 at each end and 12 "
+                                "around 45° (it takes 27 samples per position there)"),
     }
 
 

@@ -113,8 +113,9 @@ def markdown(result: dict[str, Any]) -> str:
         f"{result['seed']}); uncertainties bias m/s² / scale ppm / misalignment °, worst axis.",
         "",
         "| targets | proposal | planned u | simulated u | station time predicted / "
-        "simulated (s) | paper's plan (s) | speedup predicted / simulated |",
-        "|---|---|---|---|---|---|---|",
+        "simulated (s) | paper's plan (s) | speedup predicted / simulated | simulated "
+        "verdicts |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         p = r["proposal"]
@@ -126,11 +127,12 @@ def markdown(result: dict[str, Any]) -> str:
         t_sim = f"{sim['proposal']['station_s']:.0f}" if sim else "—"
         paper_t = f"{r['paper']['station_time_s']:.0f}{paper_name}"
         speed_sim = f"{sim['speedup_vs_paper']:.2f}" if sim else "—"
+        verdicts = ", ".join(sorted(set(sim["proposal"]["verdicts"].values()))) if sim else "—"
         lines.append(
             f"| {r['targets_name']}: {_u({n: r['targets'][n + '_u'] for n in NUMBERS})} | "
             f"{plan_text} | {_u(p['predicted_u'])} | {sim_u} | "
             f"{p['station_time_s']:.0f} / {t_sim} | {paper_t} | "
-            f"{r['predicted_speedup_vs_paper']:.2f} / {speed_sim} |")
+            f"{r['predicted_speedup_vs_paper']:.2f} / {speed_sim} | {verdicts} |")
     return "\n".join(lines)
 
 

@@ -22,9 +22,12 @@ pass it whatever the data), two angle families inside the table's travel — ``u
 evenly spaced angles, one monotonic sweep) and ``clustered`` (N/3 angles 1° apart at each end
 and at the middle of the travel, the near-D-optimal design of a 90° table: most of the
 information on bias, scale and misalignment lies at 0°, 45° and 90°) — and for each the fewest
-samples per position that meet the targets. What is kept as the station file says: the number
-of runs (the acceptance's repeatability check needs them), the mountings (each change is an
-operator prompt and ``REMOUNT_S`` of station time), the settling time and the ADC mode.
+samples per position that meet the targets and keep the acceptance's noise-dependent checks
+(residual RMS, compensation RMS, repeatability spread) within the spec's limits for an in-spec
+unit with probability 1 − ``MAX_CHECK_FALSE_REJECT`` each. What is kept as the station file
+says: the number of runs (the acceptance's repeatability check needs them), the mountings (each
+change is an operator prompt and ``REMOUNT_S`` of station time), the settling time and the ADC
+mode.
 
 A proposal is confirmed by :func:`fixtures.plansim.simulate`, which runs it as a full simulated
 acceptance through the real drivers, for comparing predicted and achieved uncertainties and
@@ -60,6 +63,9 @@ MAX_SAMPLES = 4096
 #: compares the last prefixes of each run with the final estimate, so a design whose last
 #: positions carry much of the information (few points per cluster) makes it reject noise.
 MAX_CONVERGENCE_FALSE_REJECT = 0.002
+#: The same budget for each of the other checks whose outcome depends on the plan's noise
+#: level: residual RMS, compensation RMS (the held-out run), the repeatability spread.
+MAX_CHECK_FALSE_REJECT = 0.002
 MAX_POSITIONS = 181
 CLUSTER_STEP_DEG = 1.0
 #: The paper's plan: 0…90° in 1° steps, 16 samples (2 s at 8 SPS) per position.
@@ -120,6 +126,8 @@ class Proposal:
     u_mean: dict[str, float]
     station_time: StationTime
     minimum: StationTime
+    #: the noise-dependent checks' predicted values for an in-spec unit (:func:`check_values`)
+    checks: dict[str, float] = field(default_factory=dict)
 
     def plan_table(self) -> dict[str, Any]:
         """The station file's ``[plan]`` table for this proposal."""
@@ -140,7 +148,8 @@ class Proposal:
                 "predicted_u_mean": dict(self.u_mean),
                 "station_time_s": self.station_time.total_s,
                 "station_time": self.station_time.to_dict(),
-                "minimum_s": self.minimum.total_s, "plan": self.plan_table()}
+                "minimum_s": self.minimum.total_s, "predicted_checks": dict(self.checks),
+                "plan": self.plan_table()}
 
 
 @dataclass(frozen=True)
@@ -324,6 +333,63 @@ def predict_u(design: Design, chains: Sequence[_Chain], runs: int, g_mps2: float
 
 
 # ---------------------------------------------------------------------------------------------
+# The acceptance's other noise-dependent checks
+
+
+@cache
+def _range_quantile(runs: int, p: float) -> float:
+    """Quantile ``1 − p`` of the range of ``runs`` standard normal values."""
+    return float(stats.studentized_range.ppf(1.0 - p, runs, 1e5))
+
+
+@cache
+def _rms_quantile(n: int, dof: int, p: float) -> float:
+    """Quantile ``1 − p`` of √(χ²_dof / n): the RMS of n residuals with dof degrees of
+    freedom, in units of the noise σ."""
+    return math.sqrt(float(stats.chi2.ppf(1.0 - p, dof)) / n)
+
+
+def check_values(design: Design, chains: Sequence[_Chain], runs: int, axes_per_unit: int,
+                 g_mps2: float) -> dict[str, float]:
+    """What the noise-dependent checks will show for an in-spec unit, at the quantile that a
+    whole unit stays within with probability 1 − :data:`MAX_CHECK_FALSE_REJECT` per check
+    (union bound over runs, axes and numbers): the worst residual RMS and compensated RMS
+    (m/s²), and the repeatability spread per number (its units)."""
+    n = design.positions
+    p_runs = MAX_CHECK_FALSE_REJECT / (runs * axes_per_unit)
+    p_spread = MAX_CHECK_FALSE_REJECT / (len(NUMBERS) * axes_per_unit)
+    out = dict.fromkeys(("residual_rms_mps2", "compensation_rms_mps2",
+                         *(f"repeatability_{name}" for name in NUMBERS)), 0.0)
+    for c in chains:
+        k0 = nominal_scale_mps2_per_code(vdd_v=c.vdd_v, sensitivity_v_per_g=c.sensitivity_v_per_g,
+                                         data_rate_sps=design.data_rate_sps, pga=c.pga)
+        sigma = position_mean_sigma_codes(design.data_rate_sps, design.samples, vdd_v=c.vdd_v,
+                                          sensitivity_v_per_g=c.sensitivity_v_per_g, pga=c.pga)
+        noise_mps2 = sigma * k0
+        out["residual_rms_mps2"] = max(out["residual_rms_mps2"],
+                                       noise_mps2 * _rms_quantile(n, n - 3, p_runs))
+        # the held-out run against parameters pooled from the others: its own noise plus
+        # their error, spread over its n positions (3 parameters from (runs − 1)·n rows)
+        comp = noise_mps2 * math.sqrt(1.0 + 3.0 / max(1, (runs - 1) * n))
+        out["compensation_rms_mps2"] = max(out["compensation_rms_mps2"],
+                                           comp * _rms_quantile(n, n, p_runs))
+        crb = _unit_crb(design.angles_deg, c.phase_deg, k0, g_mps2)
+        for name in NUMBERS:
+            key = f"repeatability_{name}"
+            out[key] = max(out[key], sigma * crb[name] * _range_quantile(runs, p_spread))
+    return out
+
+
+def checks_ok(values: dict[str, float], spec: ProductSpec) -> bool:
+    """The predicted check values are within the spec's limits."""
+    lim = spec.limits
+    return (values["residual_rms_mps2"] <= lim["residual_rms_mps2"].limit
+            and values["compensation_rms_mps2"] <= spec.compensation_rms_mps2
+            and all(values[f"repeatability_{n}"] <= lim[f"repeatability_{n}"].limit
+                    for n in NUMBERS))
+
+
+# ---------------------------------------------------------------------------------------------
 # The search
 
 
@@ -367,7 +433,8 @@ def _proposal(st: _Station, design: Design, inflation: float, mean_inflation: fl
                          table=st.table, mountings=st.mountings)
     return Proposal(design, st.runs, st.mountings, st.settle_s, st.adc_mode,
                     predict_u(design, st.chains, st.runs, st.g_mps2, inflation),
-                    predict_u(design, st.chains, st.runs, st.g_mps2, mean_inflation), t, m)
+                    predict_u(design, st.chains, st.runs, st.g_mps2, mean_inflation), t, m,
+                    check_values(design, st.chains, st.runs, st.axes_per_unit, st.g_mps2))
 
 
 def _fewest_samples(st: _Station, family: str, angles: tuple[float, ...], rate: int,
@@ -375,8 +442,11 @@ def _fewest_samples(st: _Station, family: str, angles: tuple[float, ...], rate: 
     """Fewest samples per position meeting every target (the uncertainty falls with the
     samples), or None if even MAX_SAMPLES does not."""
     def ok(n: int) -> bool:
-        u = predict_u(Design(family, angles, n, rate), st.chains, st.runs, st.g_mps2, inflation)
-        return all(u[name] <= t for name, t in targets.items())
+        design = Design(family, angles, n, rate)
+        u = predict_u(design, st.chains, st.runs, st.g_mps2, inflation)
+        return (all(u[name] <= t for name, t in targets.items())
+                and checks_ok(check_values(design, st.chains, st.runs, st.axes_per_unit,
+                                           st.g_mps2), st.spec))
 
     if not ok(MAX_SAMPLES):
         return None

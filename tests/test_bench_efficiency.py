@@ -23,7 +23,7 @@ from harness.model import STANDARD_GRAVITY_MPS2, predict_codes
 
 G = STANDARD_GRAVITY_MPS2
 DESIGNS = ("paper", "up-down", "full-circle", "tumble-4", "reversal-2", "reversal-4",
-           "d-optimal")
+           "d-optimal", "clustered-36")
 BASE = ("bias_mps2", "scale_error_ppm", "misalignment_deg")
 REPS = 24
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from benchmarks.nofsync import no_fsync
 from drivers.sim.station import build_sim_station
@@ -52,6 +54,9 @@ def sim_config(units: int = 2, tmp: Path = Path("/tmp")) -> StationConfig:
     finally:
         sim.close()
     return parse_station(table, "simulated station", "0" * 64, tmp)
+
+
+CFG = sim_config()
 
 
 def test_birge_inflation_against_monte_carlo() -> None:
@@ -247,3 +252,47 @@ def test_a_reversal_station_keeps_its_mountings_and_pays_for_remounting() -> Non
     assert r.paper.station_time.remount_s == 4 * 60.0
     with pytest.raises(InputError, match="mounting A only"):
         simulate(cfg, SPEC, r.proposal)
+
+
+@settings(max_examples=6, deadline=None)
+@given(bias=st.floats(2e-4, 5e-3), scale=st.one_of(st.none(), st.floats(15.0, 500.0)),
+       misalignment=st.one_of(st.none(), st.floats(1e-3, 0.05)))
+def test_the_proposal_meets_its_targets_and_is_never_slower_than_the_papers_sweep(
+        bias: float, scale: float | None, misalignment: float | None) -> None:
+    """Over random targets: the proposal meets them (predicted), keeps the constraints, and
+    takes no longer than the paper's own sweep given just the samples the targets need (a
+    candidate the search contains)."""
+    targets = Targets(bias_mps2=bias, scale_error_ppm=scale, misalignment_deg=misalignment)
+    r = plan(CFG, SPEC, targets, rates=(8, 128))
+    assert r.proposal.meets(targets)
+    assert r.proposal.design.positions >= SPEC.convergence_min_positions
+    if r.paper_fitted is not None:
+        assert r.paper_fitted.meets(targets)
+        assert (r.proposal.station_time.total_s
+                <= r.paper_fitted.station_time.total_s * (1 + 1e-9))
+
+
+def test_loose_targets_still_keep_the_noise_dependent_checks_within_their_limits() -> None:
+    """A twentieth of the limits is met by a handful of 12-bit samples, but then the residual,
+    compensation and spread checks would reject in-spec units: the plan keeps them inside."""
+    cfg = sim_config(units=1)
+    limits = {n: SPEC.limits[n].limit / 20.0 for n in NUMBERS}
+    r = plan(cfg, SPEC, Targets(**limits))
+    c = r.proposal.checks
+    assert c["residual_rms_mps2"] <= SPEC.limits["residual_rms_mps2"].limit
+    assert c["compensation_rms_mps2"] <= SPEC.compensation_rms_mps2
+    for name in NUMBERS:
+        assert c[f"repeatability_{name}"] <= SPEC.limits[f"repeatability_{name}"].limit
+    sim = simulate(cfg, SPEC, r.proposal, seed=2)
+    assert set(sim.verdicts.values()) == {"PASS"} and sim.failed_checks == []
+
+
+def test_range_and_rms_quantiles_against_monte_carlo() -> None:
+    from harness.planner import _range_quantile, _rms_quantile
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((400_000, 4))
+    assert _range_quantile(4, 0.01) == pytest.approx(
+        float(np.quantile(x.max(1) - x.min(1), 0.99)), rel=0.01)
+    r = np.sqrt(rng.chisquare(33, 400_000) / 36)
+    assert _rms_quantile(36, 33, 0.01) == pytest.approx(float(np.quantile(r, 0.99)), rel=0.01)
