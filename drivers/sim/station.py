@@ -38,6 +38,11 @@ SIM_PREFIX = "SIM-"
 #: Sweep of the simulated station: the paper's plan, 16 samples (2 s at 8 SPS) per position.
 SIM_SAMPLES = 16
 SIM_SETTLE_S = 1.0
+#: Real-time reply timeouts of the simulated station's stage drivers (the simulators answer in
+#: microseconds; the margin is for a loaded machine, where a late ordinary reply would look like
+#: an injected fault): serial stages, and the CiA 402 SDO client.
+REPLY_TIMEOUT_S = 1.0
+SDO_TIMEOUT_S = 0.6
 
 
 def sim_serial(i: int) -> str:
@@ -308,10 +313,10 @@ _ALSO_KNOWN: dict[str, tuple[str, ...]] = {"smc100": ("truncate", "limit_switch"
 _CIA402_REQUESTS = ("silent", "slow", "abort")
 _CIA402_ONCE_OR_ALWAYS = ("fault", "stall")
 #: Defaults the station gives the drive's faults (the simulator's own defaults suit unit
-#: tests): a late answer beyond the SDO timeout (0.3 s), an abort of the statusword (read
-#: first at every position), a stall half-way through the next 1° move.
+#: tests): a late answer beyond all three attempts of the SDO timeout (3 × 0.6 s), an abort of
+#: the statusword (read first at every position), a stall half-way through the next 1° move.
 _CIA402_DEFAULTS: dict[str, dict[str, Any]] = {
-    "slow": {"delay_s": 1.0}, "abort": {"index": 0x6041}, "stall": {"after_deg": 0.5},
+    "slow": {"delay_s": 2.0}, "abort": {"index": 0x6041}, "stall": {"after_deg": 0.5},
 }
 _CIA402_OPTIONS: dict[str, tuple[str, ...]] = {
     "silent": ("count",), "slow": ("count", "delay_s"), "abort": ("count", "index", "code"),
@@ -410,14 +415,14 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
                                    settle_s=m["in_position_s"])
         url = _serve(stage_sim, "zaber", use_pty, closers)
         table: dict[str, Any] = {"driver": "zaber-ascii", "url": url, "device": 1, "axis": 1,
-                                 "deg_per_step": DEFAULT_DEG_PER_STEP, "timeout_s": 0.5}
+                                 "deg_per_step": DEFAULT_DEG_PER_STEP, "timeout_s": REPLY_TIMEOUT_S}
     elif stage == "smc100":
         m = {"max_speed_deg_s": 20.0, "accel_deg_s2": 80.0, "in_position_s": 0.05, **given}
         stage_sim = Smc100Simulator(clock, world, velocity_deg_s=m["max_speed_deg_s"],
                                     acceleration_deg_s2=m.get("accel_deg_s2") or 1e6,
                                     settle_s=m["in_position_s"])
         url = _serve(stage_sim, "smc100", use_pty, closers)
-        table = {"driver": "smc100", "url": url, "address": 1, "timeout_s": 0.5}
+        table = {"driver": "smc100", "url": url, "address": 1, "timeout_s": REPLY_TIMEOUT_S}
     elif stage == "cia402":
         channel = unique_channel()
         stage_sim = Cia402DriveSim.start(channel, clock=clock, world=world, node_id=5,
@@ -425,7 +430,8 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
         closers.append(stage_sim.close)
         m = {"max_speed_deg_s": 30.0, "accel_deg_s2": 120.0, "in_position_s": 0.0, **given}
         table = {"driver": "cia402", "interface": "virtual", "channel": channel, "node_id": 5,
-                 "counts_per_deg": 1000.0, "velocity_deg_s": m["max_speed_deg_s"],
+                 "counts_per_deg": 1000.0, "sdo_timeout_s": SDO_TIMEOUT_S,
+                 "velocity_deg_s": m["max_speed_deg_s"],
                  "acceleration_deg_s2": m.get("accel_deg_s2") or 1e6}
     else:
         stage_sim = _StationOperator(world, settle_s=5.0,
