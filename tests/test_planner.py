@@ -296,3 +296,27 @@ def test_range_and_rms_quantiles_against_monte_carlo() -> None:
         float(np.quantile(x.max(1) - x.min(1), 0.99)), rel=0.01)
     r = np.sqrt(rng.chisquare(33, 400_000) / 36)
     assert _rms_quantile(36, 33, 0.01) == pytest.approx(float(np.quantile(r, 0.99)), rel=0.01)
+
+
+def test_plan_for_a_station_file_with_its_table(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """A production station file (Zaber stage on /dev/ttyUSB0, up-and-down plan) with a
+    [table]: the planner works from the file alone, and the proposal's angles stay inside the
+    table's travel."""
+    example = (Path(__file__).parent / "data" / "station_example.toml").read_text("utf-8")
+    product = Path(__file__).parent / "data" / "product_example.toml"
+    text = example.replace('product_spec = "product_example.toml"',
+                           f'product_spec = "{product.as_posix()}"')
+    text += ("\n[table]\nmin_deg = 0.0\nmax_deg = 90.0\nmax_speed_deg_s = 20.0\n"
+             "accel_deg_s2 = 50.0\nin_position_s = 0.1\n")
+    station = tmp_path / "station.toml"
+    station.write_text(text, encoding="utf-8")
+    assert harness_main(["plan", "--station", str(station), "--target-bias-u", "0.002",
+                         "--no-simulate", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["station"] == "line3-table1"
+    p = out["proposal"]
+    assert all(0.0 <= a <= 90.0 for a in p["angles_deg"]) and p["runs"] == 4
+    assert p["predicted_u"]["bias_mps2"] <= 0.002
+    assert out["constraints"]["table"]["max_speed_deg_s"] == 20.0
+    assert out["constraints"]["channels"] == 4  # two dual-axis slots
