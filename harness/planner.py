@@ -27,7 +27,7 @@ samples per position that meet the targets and keep the acceptance's noise-depen
 unit with probability 1 − ``MAX_CHECK_FALSE_REJECT`` each. What is kept as the station file
 says: the number of runs (the acceptance's repeatability check needs them), the mountings (each
 change is an operator prompt and ``REMOUNT_S`` of station time), the settling time and the ADC
-mode.
+mode; a station that sweeps up and down (against drift aliasing) gets up-and-down proposals.
 
 A proposal is confirmed by :func:`fixtures.plansim.simulate`, which runs it as a full simulated
 acceptance through the real drivers, for comparing predicted and achieved uncertainties and
@@ -408,6 +408,8 @@ class _Station:
     min_positions: int
     axes_per_unit: int
     spec: ProductSpec
+    #: the station sweeps up and down (0→90→0): a line's choice against drift aliasing, kept
+    up_down: bool = False
 
 
 def _station(cfg: StationConfig, spec: ProductSpec) -> _Station:
@@ -420,7 +422,8 @@ def _station(cfg: StationConfig, spec: ProductSpec) -> _Station:
                          f"repeatability check, got {cfg.runs}")
     return _Station(cfg.table, cfg.runs, cfg.mountings, cfg.plan.settle_s, cfg.plan.adc_mode,
                     channels, tuple(_chains(cfg)), cfg.g_mps2,
-                    spec.convergence_min_positions, max(len(s.axes) for s in cfg.slots), spec)
+                    spec.convergence_min_positions, max(len(s.axes) for s in cfg.slots), spec,
+                    cfg.plan.kind == "up-down")
 
 
 def _proposal(st: _Station, design: Design, inflation: float, mean_inflation: float
@@ -460,7 +463,17 @@ def _fewest_samples(st: _Station, family: str, angles: tuple[float, ...], rate: 
     return lo
 
 
-def _families(table: TableConfig, n: int) -> list[tuple[str, tuple[float, ...]]]:
+def _families(table: TableConfig, n: int, up_down: bool = False
+              ) -> list[tuple[str, tuple[float, ...]]]:
+    """The candidate angle sequences of ``n`` positions. Up and down, the ``m`` distinct
+    angles are swept there and back without repeating the last (2m − 1 positions), as a
+    station file's ``up-down`` plan does."""
+    if up_down:
+        if n % 2 == 0:
+            return []
+        m = (n + 1) // 2
+        return [(f"{family}-up-down", (*a, *a[-2::-1]))
+                for family, a in _families(table, m)]
     out: list[tuple[str, tuple[float, ...]]] = [
         ("uniform", uniform_angles(table.min_deg, table.max_deg, n))]
     clustered = clustered_angles(table.min_deg, table.max_deg, n)
@@ -513,13 +526,13 @@ def plan(cfg: StationConfig, spec: ProductSpec, targets: Targets | None = None, 
         # the published plan misses the targets: compare with the paper's sweep that meets them
         paper_p = paper_fitted
     lo_n = st.min_positions
-    hi_n = max(lo_n, max_positions)
+    hi_n = max(lo_n, max_positions if not st.up_down else 2 * max_positions - 1)
     best: Proposal | None = None
     per_rate: dict[int, Proposal | None] = dict.fromkeys(sorted(rates))
     considered = 0
     for rate in sorted(rates):
         for n in range(lo_n, hi_n + 1):
-            for family, angles in _families(st.table, n):
+            for family, angles in _families(st.table, n, st.up_down):
                 if convergence_false_reject(angles, st.chains, st.spec, st.runs,
                                             st.axes_per_unit) > MAX_CONVERGENCE_FALSE_REJECT:
                     continue

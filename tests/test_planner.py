@@ -320,3 +320,19 @@ def test_plan_for_a_station_file_with_its_table(tmp_path: Path,
     assert p["predicted_u"]["bias_mps2"] <= 0.002
     assert out["constraints"]["table"]["max_speed_deg_s"] == 20.0
     assert out["constraints"]["channels"] == 4  # two dual-axis slots
+
+
+def test_an_up_and_down_station_gets_up_and_down_proposals() -> None:
+    """A line that sweeps 0→90→0 against drift aliasing keeps doing so: each angle is visited
+    going up and coming down, which cancels a linear drift's scale and misalignment bias."""
+    base = sim_config()
+    up_down = dataclasses.replace(base, plan=dataclasses.replace(base.plan, kind="up-down"))
+    r = plan(up_down, SPEC, Targets(bias_mps2=1e-3), rates=(8,))
+    a = r.proposal.design.angles_deg
+    assert r.proposal.design.family.endswith("-up-down")
+    assert len(a) % 2 == 1 and a == a[::-1] and a[len(a) // 2] == max(a)
+    assert len(a) >= SPEC.convergence_min_positions
+    mono = plan(base, SPEC, Targets(bias_mps2=1e-3), rates=(8,))
+    assert not mono.proposal.design.family.endswith("-up-down")
+    sim = simulate(up_down, SPEC, r.proposal, seed=3)
+    assert set(sim.verdicts.values()) == {"PASS"} and sim.meets({"bias_mps2": 1e-3})
