@@ -64,13 +64,13 @@ import time  # noqa: E402
 import zlib  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
 from drivers.sim.adxl203 import Adxl203Spec, lag_correlation, sample_noise_v  # noqa: E402
+from fixtures.plugin import SIM_SPEC  # noqa: E402
 from harness.batch import fit_batch  # noqa: E402
 from harness.chainnoise import position_mean_sigma_codes, rounding_floor  # noqa: E402
 from harness.config import load_product_spec  # noqa: E402
@@ -127,7 +127,6 @@ PAPER_CASE = {"bias_mps2": 0.02 * STANDARD_GRAVITY_MPS2, "scale_error": 0.02,
               "misalignment_deg": 1.0}
 
 BASE_PARAMETERS: tuple[str, str, str] = ("bias_mps2", "scale_error_ppm", "misalignment_deg")
-SPEC_PATH = Path(__file__).resolve().parent.parent / "harness" / "data" / "sim_product_spec.toml"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -654,7 +653,7 @@ def _values(r: FitResult, names: Sequence[str]) -> dict[str, float]:
 def systematic(seed: int, pooled_u: dict[str, dict[str, float]]) -> dict[str, Any]:
     """Section 3: per design and systematic error, the bias (noise-free, truth = a unit with
     no errors, so every estimate is the bias) and what the acceptance's checks make of it."""
-    spec = load_product_spec(SPEC_PATH)
+    spec = load_product_spec(SIM_SPEC)
     rms_limit = spec.limits["residual_rms_mps2"].limit
     p_min = spec.repeatability_p_min
     dr = REFERENCE_DATA_RATE_SPS

@@ -48,15 +48,19 @@ from scipy import integrate, stats
 
 from harness.chainnoise import position_mean_sigma_codes
 from harness.config import PlanConfig, ProductSpec, StationConfig, TableConfig
-from harness.errors import InputError
+from harness.errors import HarnessError, InputError
 from harness.fit import fit
-from harness.model import ADS1100_MIN_CODE, nominal_scale_mps2_per_code, predict_codes
+from harness.model import (
+    ADS1100_MIN_CODE,
+    STANDARD_GRAVITY_MPS2,
+    nominal_scale_mps2_per_code,
+    predict_codes,
+)
 from harness.stationtime import StationTime, physical_minimum, predicted
 
 #: The passport numbers a target can be set for, with their units.
 NUMBERS: dict[str, str] = {"bias_mps2": "m/s^2", "scale_error_ppm": "ppm",
                            "misalignment_deg": "deg"}
-FAMILIES: tuple[str, ...] = ("uniform", "clustered")
 DATA_RATES_SPS: tuple[int, ...] = tuple(sorted(ADS1100_MIN_CODE))
 MAX_SAMPLES = 4096
 #: Largest predicted probability that the convergence check rejects an in-spec unit: the check
@@ -286,9 +290,20 @@ def _unit_crb(angles_deg: tuple[float, ...], phase_deg: float, k0: float, g: flo
             "misalignment_deg": p["misalignment_deg"]}
 
 
+def _chain_terms(design: Design, c: _Chain, g_mps2: float
+                 ) -> tuple[float, float, dict[str, float]]:
+    """(k0 in m/s² per code, σ of a position's mean code, per-run CRB per code of noise) of
+    one axis set-up under ``design``."""
+    k0 = nominal_scale_mps2_per_code(vdd_v=c.vdd_v, sensitivity_v_per_g=c.sensitivity_v_per_g,
+                                     data_rate_sps=design.data_rate_sps, pga=c.pga)
+    sigma = position_mean_sigma_codes(design.data_rate_sps, design.samples, vdd_v=c.vdd_v,
+                                      sensitivity_v_per_g=c.sensitivity_v_per_g, pga=c.pga)
+    return k0, sigma, _unit_crb(design.angles_deg, c.phase_deg, k0, g_mps2)
+
+
 def convergence_false_reject(angles_deg: tuple[float, ...], chains: Sequence[_Chain],
                              spec: ProductSpec, runs: int, axes_per_unit: int,
-                             g_mps2: float = 9.80665) -> float:
+                             g_mps2: float = STANDARD_GRAVITY_MPS2) -> float:
     """Predicted probability (union bound) that the convergence check rejects an in-spec unit
     measured with these angles: a prefix of n ≥ the limit positions differs from the final
     estimate by a Gaussian of variance CRB_n² − CRB_N² (nested least squares), and the check
@@ -306,7 +321,7 @@ def convergence_false_reject(angles_deg: tuple[float, ...], chains: Sequence[_Ch
         for n in range(max(limit, 3), n_all):
             try:
                 prefix = _unit_crb(angles_deg[:n], c.phase_deg, k0, g_mps2)
-            except Exception:  # a prefix that does not identify the numbers: always outside
+            except HarnessError:  # a prefix that does not identify the numbers: always outside
                 return 1.0
             for name in NUMBERS:
                 extra = prefix[name] ** 2 - final[name] ** 2
@@ -322,11 +337,7 @@ def predict_u(design: Design, chains: Sequence[_Chain], runs: int, g_mps2: float
     ``inflation``."""
     worst = dict.fromkeys(NUMBERS, 0.0)
     for c in chains:
-        k0 = nominal_scale_mps2_per_code(vdd_v=c.vdd_v, sensitivity_v_per_g=c.sensitivity_v_per_g,
-                                         data_rate_sps=design.data_rate_sps, pga=c.pga)
-        sigma = position_mean_sigma_codes(design.data_rate_sps, design.samples, vdd_v=c.vdd_v,
-                                          sensitivity_v_per_g=c.sensitivity_v_per_g, pga=c.pga)
-        crb = _unit_crb(design.angles_deg, c.phase_deg, k0, g_mps2)
+        _, sigma, crb = _chain_terms(design, c, g_mps2)
         for n in NUMBERS:
             worst[n] = max(worst[n], sigma * crb[n] / math.sqrt(runs) * inflation)
     return worst
@@ -361,10 +372,7 @@ def check_values(design: Design, chains: Sequence[_Chain], runs: int, axes_per_u
     out = dict.fromkeys(("residual_rms_mps2", "compensation_rms_mps2",
                          *(f"repeatability_{name}" for name in NUMBERS)), 0.0)
     for c in chains:
-        k0 = nominal_scale_mps2_per_code(vdd_v=c.vdd_v, sensitivity_v_per_g=c.sensitivity_v_per_g,
-                                         data_rate_sps=design.data_rate_sps, pga=c.pga)
-        sigma = position_mean_sigma_codes(design.data_rate_sps, design.samples, vdd_v=c.vdd_v,
-                                          sensitivity_v_per_g=c.sensitivity_v_per_g, pga=c.pga)
+        k0, sigma, crb = _chain_terms(design, c, g_mps2)
         noise_mps2 = sigma * k0
         out["residual_rms_mps2"] = max(out["residual_rms_mps2"],
                                        noise_mps2 * _rms_quantile(n, n - 3, p_runs))
@@ -373,7 +381,6 @@ def check_values(design: Design, chains: Sequence[_Chain], runs: int, axes_per_u
         comp = noise_mps2 * math.sqrt(1.0 + 3.0 / max(1, (runs - 1) * n))
         out["compensation_rms_mps2"] = max(out["compensation_rms_mps2"],
                                            comp * _rms_quantile(n, n, p_runs))
-        crb = _unit_crb(design.angles_deg, c.phase_deg, k0, g_mps2)
         for name in NUMBERS:
             key = f"repeatability_{name}"
             out[key] = max(out[key], sigma * crb[name] * _range_quantile(runs, p_spread))
@@ -405,7 +412,6 @@ class _Station:
     channels: int
     chains: tuple[_Chain, ...]
     g_mps2: float
-    min_positions: int
     axes_per_unit: int
     spec: ProductSpec
     #: the station sweeps up and down (0→90→0): a line's choice against drift aliasing, kept
@@ -422,7 +428,7 @@ def _station(cfg: StationConfig, spec: ProductSpec) -> _Station:
                          f"repeatability check, got {cfg.runs}")
     return _Station(cfg.table, cfg.runs, cfg.mountings, cfg.plan.settle_s, cfg.plan.adc_mode,
                     channels, tuple(_chains(cfg)), cfg.g_mps2,
-                    spec.convergence_min_positions, max(len(s.axes) for s in cfg.slots), spec,
+                    max(len(s.axes) for s in cfg.slots), spec,
                     cfg.plan.kind == "up-down")
 
 
@@ -525,7 +531,7 @@ def plan(cfg: StationConfig, spec: ProductSpec, targets: Targets | None = None, 
     if not paper_p.meets(targets) and paper_fitted is not None:
         # the published plan misses the targets: compare with the paper's sweep that meets them
         paper_p = paper_fitted
-    lo_n = st.min_positions
+    lo_n = spec.convergence_min_positions
     hi_n = max(lo_n, max_positions if not st.up_down else 2 * max_positions - 1)
     best: Proposal | None = None
     per_rate: dict[int, Proposal | None] = dict.fromkeys(sorted(rates))
@@ -533,8 +539,8 @@ def plan(cfg: StationConfig, spec: ProductSpec, targets: Targets | None = None, 
     for rate in sorted(rates):
         for n in range(lo_n, hi_n + 1):
             for family, angles in _families(st.table, n, st.up_down):
-                if convergence_false_reject(angles, st.chains, st.spec, st.runs,
-                                            st.axes_per_unit) > MAX_CONVERGENCE_FALSE_REJECT:
+                if convergence_false_reject(angles, st.chains, spec, st.runs, st.axes_per_unit,
+                                            st.g_mps2) > MAX_CONVERGENCE_FALSE_REJECT:
                     continue
                 samples = _fewest_samples(st, family, angles, rate, targets, inflation)
                 considered += 1

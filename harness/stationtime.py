@@ -116,6 +116,15 @@ def physical_minimum(angles_deg: Sequence[float], *, runs: int, samples: int,
                      remount_s: float = REMOUNT_S) -> StationTime:
     """The physical minimum of ``runs`` runs of the sweep ``angles_deg`` (see the module
     docstring); ``samples`` conversions per position at ``data_rate_sps``."""
+    return _minimum(angles_deg, runs=runs, samples=samples, data_rate_sps=data_rate_sps,
+                    settle_s=settle_s, table=table, mountings=mountings, start_deg=start_deg,
+                    remount_s=remount_s)[0]
+
+
+def _minimum(angles_deg: Sequence[float], *, runs: int, samples: int, data_rate_sps: float,
+             settle_s: float, table: TableConfig, mountings: Sequence[str], start_deg: float,
+             remount_s: float) -> tuple[StationTime, int]:
+    """The physical minimum and the number of moves in it."""
     if runs < 1 or samples < 1 or not data_rate_sps > 0 or not angles_deg:
         raise InputError("physical_minimum: expected runs ≥ 1, samples ≥ 1, a positive data "
                          "rate and at least one angle")
@@ -124,7 +133,7 @@ def physical_minimum(angles_deg: Sequence[float], *, runs: int, samples: int,
     return StationTime(
         moves_s=moves, in_position_s=n_moves * table.in_position_s,
         settle_s=positions * settle_s, sampling_s=positions * samples / data_rate_sps,
-        remount_s=_remounts(mountings, runs) * remount_s)
+        remount_s=_remounts(mountings, runs) * remount_s), n_moves
 
 
 def _sampling_overhead_s(samples: int, data_rate_sps: float, channels: int,
@@ -152,10 +161,9 @@ def predicted(plan: PlanConfig, *, runs: int, data_rate_sps: float, table: Table
     physical minimum plus the drivers' overheads (module docstring)."""
     if channels < 1:
         raise InputError("predicted station time: expected at least one channel")
-    base = physical_minimum(plan.angles_deg, runs=runs, samples=plan.samples,
-                            data_rate_sps=data_rate_sps, settle_s=plan.settle_s, table=table,
-                            mountings=mountings, start_deg=start_deg, remount_s=remount_s)
-    _, n_moves = _moves(plan.angles_deg, runs, table, start_deg)
+    base, n_moves = _minimum(plan.angles_deg, runs=runs, samples=plan.samples,
+                             data_rate_sps=data_rate_sps, settle_s=plan.settle_s, table=table,
+                             mountings=mountings, start_deg=start_deg, remount_s=remount_s)
     positions = runs * len(plan.angles_deg)
     per_position = (_sampling_overhead_s(plan.samples, data_rate_sps, channels,
                                          plan.single_shot, bitrate_hz) + READBACK_S)

@@ -16,11 +16,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from benchmarks.nofsync import no_fsync
-from drivers.sim.station import build_sim_station
 from fixtures.plansim import simulate
 from fixtures.plugin import SIM_SPEC
 from harness.cli import main as harness_main
-from harness.config import StationConfig, load_product_spec, parse_station
+from harness.cli_plan import sim_station_config
+from harness.config import StationConfig, load_product_spec
 from harness.errors import InputError
 from harness.fit import fit, make_sweep
 from harness.model import nominal_scale_mps2_per_code, predict_codes
@@ -47,13 +47,9 @@ def _no_fsync() -> Iterator[None]:
         yield
 
 
-def sim_config(units: int = 2, tmp: Path = Path("/tmp")) -> StationConfig:
-    sim = build_sim_station(n_units=units, use_pty=False)
-    try:
-        table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(tmp))
-    finally:
-        sim.close()
-    return parse_station(table, "simulated station", "0" * 64, tmp)
+def sim_config(units: int = 2) -> StationConfig:
+    """The built-in simulated station, as ``harness plan --sim`` plans for it."""
+    return sim_station_config(units)
 
 
 CFG = sim_config()
