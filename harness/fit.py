@@ -90,8 +90,18 @@ MOUNTING_ALIASES: dict[str, str] = {
 }
 
 
+#: Above this k/k0 the fitted gravity amplitude is below 1/1000 of the nominal one: the number is
+#: then the noise's, changing with every realisation and BLAS version, so it is not printed.
+NO_SIGNAL_RATIO = 1000.0
+
+
 def scale_off_nominal_message(ratio: float) -> str:
-    return (f"fitted scale factor is {ratio:.3g} × k0, outside "
+    """Why a fitted scale factor k = ratio·k0 is refused, in words a station engineer can act on."""
+    if not ratio <= NO_SIGNAL_RATIO:  # NaN too: no amplitude at all
+        return (f"the channel shows no gravity signal (fitted amplitude below 1/"
+                f"{NO_SIGNAL_RATIO:.0f} of the nominal): a dead, saturated or disconnected "
+                "channel, or a wrong k0 (ADC data rate, PGA, VDD, sensitivity)")
+    return (f"fitted scale factor is {ratio:.2g} × k0, outside "
             f"[{SCALE_RATIO_RANGE[0]:.3g}, {SCALE_RATIO_RANGE[1]:.3g}]: wrong k0 (ADC data rate, "
             "PGA, VDD, sensitivity) or a channel that does not see gravity")
 

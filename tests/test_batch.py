@@ -325,5 +325,5 @@ def test_constant_channel_is_refused_not_fitted() -> None:
     angles = np.arange(0.0, 91.0)
     codes = np.full((3, angles.size), 100.0)
     codes[0] = 6000.0 * np.sin(np.radians(angles))
-    with pytest.raises(InputError, match=r"sweep \[1\].*does not see gravity"):
+    with pytest.raises(InputError, match=r"sweep \[1\].*no gravity signal"):
         fit_batch(angles, codes, k0_mps2_per_code=9.80665 / 6000.0)

@@ -165,14 +165,15 @@ STATION = [
         Row(stage, "adc-nack", MID, T, "PASS", ""),
         Row(stage, "adc-nack,count=inf", EARLY, P, "ERROR", "no acknowledge"),
         Row(stage, "adc-stuck-busy", EARLY, P, "ERROR", "ST/BSY never cleared"),
-        Row(stage, "input-saturated", EARLY, P, "FAIL", "scale factor",
+        Row(stage, "input-saturated", EARLY, P, "FAIL", "no gravity signal",
             fails="samples_saturated",
             note="measured, out of limits: samples_saturated fails; the reason names the fit"),
         Row(stage, "operator-abort", EARLY, P, "INCOMPLETE", "abort"),
     )
 ]
 KNOWN_LIMITS = [
-    Row("zaber-ascii", "adc-stuck-busy", "1:1", K, "FAIL", "scale factor", continuous=True,
+    Row("zaber-ascii", "adc-stuck-busy", "1:1", K, "FAIL", "no gravity signal",
+        continuous=True,
         note="continuous mode: the driver cannot see a stopped converter; the fit rejects "
              "a constant channel"),
     Row("zaber-ascii", "adc-stuck-busy", "4:91", K, "PASS", "", continuous=True,

@@ -802,8 +802,10 @@ def test_robust_loss_resists_gross_outliers(loss: str, seed: int) -> None:
 @pytest.mark.parametrize("method", ["exact", "paper", "nonlinear"])
 def test_constant_channel_or_wrong_k0_is_refused(method: str) -> None:
     if method != "paper":  # the linearised system cannot tell; the exact ones must
-        with pytest.raises(InputError, match="does not see gravity"):
+        with pytest.raises(InputError, match="no gravity signal") as info:
             fit(PAPER, np.full(PAPER.size, 100.0), k0_mps2_per_code=K0, method=method)
+        # the ratio of a dead channel is rounding noise: it must not be printed
+        assert "× k0" not in str(info.value)
     good = codes(PAPER, 0.1, 0.01, 0.5)
     with pytest.raises(InputError, match="wrong k0"):
         fit(PAPER, good, k0_mps2_per_code=K0 * 10, method=method)
