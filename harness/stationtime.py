@@ -174,6 +174,35 @@ def predicted(plan: PlanConfig, *, runs: int, data_rate_sps: float, table: Table
                        base.remount_s, overhead)
 
 
+def position_times_s(plan: PlanConfig, *, runs: int, data_rate_sps: float, table: TableConfig,
+                     channels: int, start_deg: float = 0.0, bitrate_hz: float = I2C_BITRATE_HZ,
+                     poll_interval_s: float = STAGE_POLL_INTERVAL_S) -> list[list[float]]:
+    """Predicted station time of every position of ``runs`` runs (s, ``[run][position]``): its
+    move from the previous position (or ``start_deg``), in-position time, status polling,
+    settling, read-back and reads, and at a run's first position the continuous mode's
+    discarded conversion. Their sum is :func:`predicted` without the remounting (operator
+    time, between positions)."""
+    if channels < 1:
+        raise InputError("predicted station time: expected at least one channel")
+    reads_s = (plan.samples / data_rate_sps + READBACK_S + plan.settle_s
+               + _sampling_overhead_s(plan.samples, data_rate_sps, channels, plan.single_shot,
+                                      bitrate_hz))
+    discarded_s = 0.0 if plan.single_shot else (1.0 + CONTINUOUS_RATE_MARGIN) / data_rate_sps
+    out: list[list[float]] = []
+    here = start_deg
+    for _ in range(runs):
+        times: list[float] = []
+        for i, a in enumerate(plan.angles_deg):
+            t = reads_s + (discarded_s if i == 0 else 0.0)
+            if a != here:
+                t += (move_time_s(a - here, table.max_speed_deg_s, table.accel_deg_s2)
+                      + table.in_position_s + poll_interval_s / 2.0)
+            here = a
+            times.append(t)
+        out.append(times)
+    return out
+
+
 def station_minimum(cfg: StationConfig) -> StationTime:
     """Physical minimum of a station file's acceptance (its ``[table]`` is required)."""
     if cfg.table is None:
