@@ -20,6 +20,7 @@ from drivers.errors import DeviceError, OperatorAbort
 from harness.config import AxisConfig, StationConfig
 from harness.errors import HarnessError
 from harness.journal import JournalWriter
+from harness.stationtime import REMOUNT_S, position_times_s
 
 ReadParallel = Callable[[Sequence[Channel], int], list[Samples]]
 
@@ -80,16 +81,30 @@ class AcquisitionError(HarnessError):
         self.status = status
 
 
-@dataclass
+@dataclass(frozen=True)
 class Progress:
-    """Where the acquisition is, for the operator's display."""
+    """Where the acquisition is, for the operator's display: reported after every position.
+
+    ``run`` and ``position`` count from 1. Station times (s, the station's clock): ``elapsed_s``
+    since the acquisition began, ``position_s`` the position just measured (move, settling and
+    reads; an operator's remounting before it excluded). The predictions come from the plan
+    (:func:`harness.stationtime.position_times_s`) and are None when the station file has no
+    ``[table]``: ``position_predicted_s`` of the position just measured, ``predicted_left_s`` of
+    every position still to measure plus :data:`harness.stationtime.REMOUNT_S` per remounting
+    still to come.
+    """
 
     run: int
     runs: int
     position: int
     positions: int
+    angle_deg: float
+    mounting: str
+    n_units: int
     elapsed_s: float
-    remaining_s: float
+    position_s: float
+    position_predicted_s: float | None
+    predicted_left_s: float | None
 
 
 ProgressFn = Callable[[Progress], None]
@@ -123,20 +138,17 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
         raise HarnessError("acquisition: no channels for the units to measure")
     todo = [r for r in range(cfg.runs) if not all(r in done[u] for u in writers)]
     t0 = station.clock.now()
-    per_position_s: float | None = None
+    remounts = _remount_flags([cfg.mounting_of_run(r) for r in todo], len(set(cfg.mountings)))
+    predicted = _position_predictions(cfg, len(todo), chans) if progress else None
     status, message = "complete", ""
     retries_seen = station.retries()
     try:
         if home and todo:
             station.positioner.home(timeout_s=stage_timeout_s)
-        previous_mounting: str | None = None
         for n_run, run in enumerate(todo):
             mounting = cfg.mounting_of_run(run)
-            # a reversal sequence asks for every mounting, the first one included
-            first_of_many = previous_mounting is None and len(set(cfg.mountings)) > 1
-            if first_of_many or (previous_mounting not in (None, mounting)):
+            if remounts[n_run]:
                 _remount(station, mounting, run)
-            previous_mounting = mounting
             for c in chans:
                 c.channel.configure(data_rate_sps=c.axis.data_rate_sps, pga=c.axis.pga,
                                     single_shot=plan.single_shot)
@@ -165,11 +177,14 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
                     w.sync()
                 retries_seen = retries
                 if progress is not None:
-                    per_position_s = _ewma(per_position_s, station.clock.now() - t_pos)
-                    left = (len(plan.angles_deg) - i - 1
-                            + (len(todo) - n_run - 1) * len(plan.angles_deg))
-                    progress(Progress(run + 1, cfg.runs, i + 1, len(plan.angles_deg),
-                                      station.clock.now() - t0, left * per_position_s))
+                    t_end = station.clock.now()  # the journals' fsync is station time too
+                    left_s = None if predicted is None else (
+                        sum(predicted[n_run][i + 1:]) + sum(map(sum, predicted[n_run + 1:]))
+                        + REMOUNT_S * sum(remounts[n_run + 1:]))
+                    progress(Progress(
+                        run + 1, cfg.runs, i + 1, len(plan.angles_deg), angle, mounting,
+                        len(writers), t_end - t0, t_end - t_pos,
+                        None if predicted is None else predicted[n_run][i], left_s))
             for w in writers.values():
                 w.append("run_end", run=run, t_s=station.clock.now())
                 w.sync()
@@ -197,8 +212,22 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
         raise AcquisitionError(message, status)
 
 
-def _ewma(prev: float | None, value: float) -> float:
-    return value if prev is None else 0.8 * prev + 0.2 * value
+def _remount_flags(mountings: Sequence[str], distinct: int) -> list[bool]:
+    """Whether the operator remounts before each of the runs acquired in ``mountings`` order:
+    a reversal sequence (``distinct`` > 1 mountings) asks for every mounting, the first one
+    included."""
+    return [distinct > 1 and (n == 0 or m != mountings[n - 1]) for n, m in enumerate(mountings)]
+
+
+def _position_predictions(cfg: StationConfig, runs: int, chans: Sequence[PlateChannel]
+                          ) -> list[list[float]] | None:
+    """Predicted station time of each position of the runs to acquire, from home (0°); None
+    without a ``[table]``. The slowest data rate paces a plate read in lockstep."""
+    if cfg.table is None or runs == 0:
+        return None
+    rate = min(c.axis.data_rate_sps for c in chans)
+    return position_times_s(cfg.plan, runs=runs, data_rate_sps=rate, table=cfg.table,
+                            channels=len(chans))
 
 
 def _remount(station: Station, mounting: str, run: int) -> None:
