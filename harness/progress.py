@@ -3,14 +3,18 @@ displays — one line redrawn in place on a terminal, timestamped lines at a bou
 else (CI, a log file, a pipe).
 
 The time-to-go starts from the plan's station-time model (:mod:`harness.stationtime`) and is
-corrected by what the station has measured: the model's prediction of what is left, scaled by
-measured over predicted station time of the positions done so far (weighed against
-:data:`PRIOR_S` of the model's own, so one quick or slow position does not swing it). That
-*candidate* may go up — a station slower than its model — but the estimate shown does not: it
-takes the candidate when that is lower than the previous estimate minus the station time since,
-and otherwise counts down, slowed by previous/candidate, so that it arrives at zero about when
-the station does. Both branches subtract a non-negative amount from the previous estimate, so it
-is monotone non-increasing by construction; it is zero once nothing is left.
+corrected by what the station has measured: the *candidate* is the model's prediction of what is
+left, scaled by measured over predicted station time of the positions done so far. The estimate
+shown never goes up: it takes the candidate when that is below the previous estimate minus the
+station time since; otherwise (the station is behind its estimate) it counts down at
+(previous/candidate)² of the station's pace, so the shown estimate closes in on the candidate
+instead of keeping a constant fraction of it (with x = shown/true, dx = x(1 − x)·dt/true). Both
+branches subtract a non-negative amount from the previous estimate: monotone non-increasing by
+construction, and zero once nothing is left.
+
+An estimate too high is mended at the next position, one too low only by slowing the count; so
+the ratio is weighed against :data:`PRIOR_S` of the model's own (ratio 1) only when the station
+is faster than its model, where a few quick first positions would otherwise set it low.
 
 Without a station-time model (a station file without ``[table]``) the candidate is the mean
 measured position time times the positions left.
@@ -23,13 +27,15 @@ from __future__ import annotations
 import datetime as dt
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 from harness.acquisition import Progress
 
-#: Predicted station time the model's own ratio (1) weighs as much as in the correction (s).
-PRIOR_S = 30.0
+#: Predicted station time the model's own ratio (1) weighs as much as in the correction of a
+#: station faster than its model (s).
+PRIOR_S = 120.0
 #: Shortest wall time between two redraws of the terminal line (s): a simulated acceptance
 #: reports hundreds of positions per wall second.
 REDRAW_S = 0.1
@@ -42,6 +48,12 @@ BAR_WIDTH = 20
 Write = Callable[[str], None]
 
 
+class Stream(Protocol):
+    """What the display asks of the stream it writes to (stderr)."""
+
+    def isatty(self) -> bool: ...
+
+
 def next_remaining_s(previous_s: float, since_s: float, candidate_s: float) -> float:
     """The time-to-go after ``since_s`` of station time, given the previous estimate and the
     corrected prediction ``candidate_s`` (all s): never more than ``previous_s`` (module
@@ -49,8 +61,7 @@ def next_remaining_s(previous_s: float, since_s: float, candidate_s: float) -> f
     since = max(0.0, since_s)
     if candidate_s <= 0.0:
         return 0.0
-    # behind the estimate: count down slower, at previous/candidate of the station's pace
-    pace = min(1.0, previous_s / candidate_s)
+    pace = min(1.0, previous_s / candidate_s) ** 2  # behind the estimate: count down slower
     return max(0.0, min(candidate_s, previous_s - since * pace))
 
 
@@ -75,7 +86,9 @@ class TimeToGo:
             candidate = measured / predicted * left
         else:
             predicted = self.predicted_s + p.position_predicted_s
-            candidate = p.predicted_left_s * (measured + PRIOR_S) / (predicted + PRIOR_S)
+            ratio = measured / predicted if predicted > 0.0 else 1.0
+            candidate = p.predicted_left_s * max(ratio, (measured + PRIOR_S)
+                                                 / (predicted + PRIOR_S))
         remaining = next_remaining_s(self.remaining_s, p.elapsed_s - self.at_s, candidate)
         return replace(self, remaining_s=remaining, at_s=p.elapsed_s, measured_s=measured,
                        predicted_s=predicted)
@@ -91,11 +104,11 @@ def clock_text(seconds: float) -> str:
 
 
 def facts(p: Progress, remaining_s: float) -> str:
-    """The facts of one display line: where the acquisition is and how long it has to go."""
+    """The facts of one display line, the time-to-go early so a narrow terminal keeps it."""
     units = f"{p.n_units} unit{'s' if p.n_units != 1 else ''}"
     return (f"run {p.run}/{p.runs}  position {p.position}/{p.positions}  "
-            f"{p.angle_deg:.1f}°  mounting {p.mounting}  {units}  "
-            f"elapsed {clock_text(p.elapsed_s)}  to go {clock_text(remaining_s)}")
+            f"to go {clock_text(remaining_s)}  elapsed {clock_text(p.elapsed_s)}  "
+            f"{p.angle_deg:.1f}°  mounting {p.mounting}  {units}")
 
 
 def _fraction(p: Progress) -> float:
@@ -120,8 +133,10 @@ class TerminalRenderer:
         now = self._wall()
         if not last and self._drawn_at is not None and now - self._drawn_at < REDRAW_S:
             return
-        done = round(BAR_WIDTH * _fraction(p))
-        line = f"[{'#' * done}{'.' * (BAR_WIDTH - done)}] {facts(p, remaining_s)}"
+        line = facts(p, remaining_s)
+        if len(line) + BAR_WIDTH + 3 < self._width:  # the bar only where the facts fit beside
+            done = round(BAR_WIDTH * _fraction(p))
+            line = f"[{'#' * done}{'.' * (BAR_WIDTH - done)}] {line}"
         # one column short of the width: a full line would wrap and \r redraw the wrong row
         text = "\r" + line[:self._width - 1] + "\x1b[K" + ("\n" if last else "")
         self._write(text)
@@ -174,3 +189,12 @@ class ProgressDisplay:
 
     def close(self) -> None:
         self._renderer.close()
+
+
+def display_for(stream: Stream, write: Write, columns: int, environ: Mapping[str, str]
+                ) -> ProgressDisplay:
+    """The terminal line when ``stream`` is a terminal that understands ANSI erase (``TERM``
+    not ``dumb``), timestamped lines otherwise; ``write`` writes to ``stream``."""
+    if stream.isatty() and environ.get("TERM") != "dumb":
+        return ProgressDisplay(TerminalRenderer(write, columns))
+    return ProgressDisplay(PlainRenderer(write))
