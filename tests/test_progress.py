@@ -17,6 +17,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from drivers.operators import ScriptedOperator
 from drivers.sim.station import build_sim_station
 from fixtures.plugin import SIM_SPEC
 from fixtures.station import build_station
@@ -168,16 +169,17 @@ def test_without_a_model_the_estimate_is_the_mean_position_time() -> None:
     assert estimates[9] == pytest.approx(10 * 2.0)
 
 
-def _sim_reports(tmp: Path, runs: int, units: int) -> tuple[list[Progress], float, float]:
+def _sim_reports(tmp: Path, runs: int, units: int, mountings: tuple[str, ...] = ("A",)
+                 ) -> tuple[list[Progress], float, float]:
     """Reports of a simulated acquisition, its station time and the model's prediction."""
     plan = {"kind": "sweep", "start_deg": 0.0, "stop_deg": 90.0, "step_deg": 3.0,
             "samples": 8, "settle_s": 0.5}
     sim = build_sim_station(n_units=units, seed=5, use_pty=False)
     table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(tmp), runs=runs,
-                              plan=plan, data_rate_sps=8)
+                              plan=plan, data_rate_sps=8, mountings=mountings)
     cfg = parse_station(table, "simulated station", "0" * 64, tmp)
     serials = [u.serial for u in sim.units]
-    station = build_station(cfg, serials, operator=sim.operator, sim=sim)
+    station = build_station(cfg, serials, operator=ScriptedOperator({"remount": "ok"}), sim=sim)
     writers = {s: JournalWriter.create(tmp / f"{s}.journal.jsonl", {"unit": s})
                for s in serials}
     reports: list[Progress] = []
@@ -207,6 +209,20 @@ def test_simulated_station_first_estimate_is_within_a_few_percent(tmp_path: Path
     for p in reports:
         assert p.position_predicted_s is not None
         assert p.position_s == pytest.approx(p.position_predicted_s, rel=0.05)
+
+
+def test_a_reversal_sequence_reports_its_mountings_and_predicts_the_remounting(
+        tmp_path: Path) -> None:
+    reports, _, _ = _sim_reports(tmp_path, runs=2, units=1, mountings=("A", "B"))
+    assert [p.mounting for p in reports] == ["A"] * 31 + ["B"] * 31
+    last_of_a, first_of_b = reports[30], reports[31]
+    assert last_of_a.predicted_left_s is not None and first_of_b.predicted_left_s is not None
+    # what is left after run A: run B's positions and its remounting
+    assert last_of_a.predicted_left_s >= REMOUNT_S + first_of_b.predicted_left_s
+    assert last_of_a.predicted_left_s - REMOUNT_S == pytest.approx(
+        first_of_b.predicted_left_s + (first_of_b.position_predicted_s or 0.0))
+    estimates = _estimates(reports)
+    assert all(b <= a for a, b in itertools.pairwise(estimates)) and estimates[-1] == 0.0
 
 
 def test_remounting_still_to_come_is_in_the_prediction() -> None:
