@@ -69,50 +69,25 @@ class _Params:
             raise self.fail(unknown[0], "unknown key for this driver")
 
 
-def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | None,
-                source: str = "station file") -> BuiltStage:
-    """Build the stage driver named by ``table["driver"]``."""
-    driver = table.get("driver")
-    p = _Params(table, source)
-    timeout = p.get("move_timeout_s", float, 120.0)
+def _parse(driver: Any, p: _Params, source: str) -> dict[str, Any]:
+    """Every parameter of ``driver`` from the ``[stage]`` table, checked before anything is
+    opened: a typo must not move a table."""
     if driver == "zaber-ascii":
-        from drivers.zaber import ZaberAsciiStage
-
-        # every key is checked before the port is opened: a typo must not move a table
-        url = p.get("url", str)
-        baud, tout = p.get("baudrate", int, 115200), p.get("timeout_s", float, 0.5)
-        zargs = (p.get("device", int, 1), p.get("axis", int, 1), p.get("deg_per_step", float))
-        zkw = {"poll_interval_s": p.get("poll_interval_s", float, 0.02),
-               "max_retries": p.get("max_retries", int, 2),
-               "tolerance_steps": p.get("tolerance_steps", int, 0)}
-        p.done()
-        link = open_serial(url, baudrate=baud, timeout_s=tout, device="zaber-ascii")
-        try:
-            zaber = ZaberAsciiStage(link, *zargs, clock=clock, **zkw)
-        except ValueError as exc:
-            link.close()
-            raise InputError(f"{source}: stage: {exc}") from None
-        return BuiltStage(zaber, zaber.close, lambda: int(zaber.retries), timeout)
+        return {"url": p.get("url", str), "baudrate": p.get("baudrate", int, 115200),
+                "timeout_s": p.get("timeout_s", float, 0.5), "device": p.get("device", int, 1),
+                "axis": p.get("axis", int, 1), "deg_per_step": p.get("deg_per_step", float),
+                "poll_interval_s": p.get("poll_interval_s", float, 0.02),
+                "max_retries": p.get("max_retries", int, 2),
+                "tolerance_steps": p.get("tolerance_steps", int, 0)}
     if driver == "smc100":
-        from drivers.smc100 import Smc100Stage
-
-        url = p.get("url", str)
-        baud, tout = p.get("baudrate", int, 57600), p.get("timeout_s", float, 0.5)
-        address = p.get("address", int, 1)
-        skw = {"units_per_deg": p.get("units_per_deg", float, 1.0),
-               "tolerance_deg": p.get("tolerance_deg", float, 0.01),
-               "poll_interval_s": p.get("poll_interval_s", float, 0.02),
-               "max_retries": p.get("max_retries", int, 2)}
-        p.done()
-        link = open_serial(url, baudrate=baud, timeout_s=tout, xonxoff=True, device="smc100")
-        try:
-            smc = Smc100Stage(link, address, clock=clock, **skw)
-        except ValueError as exc:
-            link.close()
-            raise InputError(f"{source}: stage: {exc}") from None
-        return BuiltStage(smc, smc.close, lambda: int(smc.retries), timeout)
+        return {"url": p.get("url", str), "baudrate": p.get("baudrate", int, 57600),
+                "timeout_s": p.get("timeout_s", float, 0.5), "address": p.get("address", int, 1),
+                "units_per_deg": p.get("units_per_deg", float, 1.0),
+                "tolerance_deg": p.get("tolerance_deg", float, 0.01),
+                "poll_interval_s": p.get("poll_interval_s", float, 0.02),
+                "max_retries": p.get("max_retries", int, 2)}
     if driver == "cia402":
-        from drivers.cia402 import Cia402Config, Cia402Stage
+        from drivers.cia402 import Cia402Config
 
         try:
             config = Cia402Config(node_id=p.get("node_id", int),
@@ -122,25 +97,85 @@ def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | 
                                   acceleration_deg_s2=p.get("acceleration_deg_s2", float,
                                                             None),
                                   sdo_timeout_s=p.get("sdo_timeout_s", float, 0.3))
-            interface = p.get("interface", str, "socketcan")
-            channel = p.get("channel", str, "can0")
-            bitrate = p.get("bitrate", int, None)
-            p.done()
         except ValueError as exc:
             raise InputError(f"{source}: stage: {exc}") from None
-        cia = Cia402Stage.open(config, clock=clock, interface=interface, channel=channel,
-                               bitrate=bitrate)
-        return BuiltStage(cia, cia.close, lambda: int(cia.retries), timeout)
+        return {"config": config, "interface": p.get("interface", str, "socketcan"),
+                "channel": p.get("channel", str, "can0"), "bitrate": p.get("bitrate", int, None)}
     if driver == "manual":
-        from drivers.manual import ManualStage, ManualStageConfig
+        from drivers.manual import ManualStageConfig
 
-        if operator is None:
-            raise InputError(f"{source}: stage.driver: manual needs an operator")
-        rest = {k: v for k, v in table.items() if k != "move_timeout_s"}
-        manual = ManualStage(operator, ManualStageConfig.from_mapping(rest,
-                                                                      source=f"{source}: stage"))
-        return BuiltStage(manual, manual.close, lambda: 0, timeout)
+        rest = {k: v for k, v in p.data.items() if k != "move_timeout_s"}
+        p.used.update(rest)
+        return {"config": ManualStageConfig.from_mapping(rest, source=f"{source}: stage")}
     raise InputError(f"{source}: stage.driver: unknown driver {driver!r}")
+
+
+def check_stage(table: Mapping[str, Any], source: str = "station file") -> None:
+    """Check every key of a ``[stage]`` table as :func:`build_stage` would, opening nothing."""
+    p = _Params(table, source)
+    p.get("move_timeout_s", float, 120.0)
+    _parse(table.get("driver"), p, source)
+    p.done()
+
+
+def stage_port(table: Mapping[str, Any]) -> str:
+    """Where the stage is connected, for messages: the serial URL, ``interface:channel`` of
+    the CAN bus, or ``terminal`` for the manual stage (the operator's prompts)."""
+    driver = table.get("driver")
+    if driver in ("zaber-ascii", "smc100"):
+        return str(table.get("url", "?"))
+    if driver == "cia402":
+        return f"{table.get('interface', 'socketcan')}:{table.get('channel', 'can0')}"
+    return "terminal"
+
+
+def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | None,
+                source: str = "station file") -> BuiltStage:
+    """Build the stage driver named by ``table["driver"]``."""
+    driver = table.get("driver")
+    p = _Params(table, source)
+    timeout = p.get("move_timeout_s", float, 120.0)
+    a = _parse(driver, p, source)
+    p.done()
+    if driver == "zaber-ascii":
+        from drivers.zaber import ZaberAsciiStage
+
+        link = open_serial(a["url"], baudrate=a["baudrate"], timeout_s=a["timeout_s"],
+                           device="zaber-ascii")
+        try:
+            zaber = ZaberAsciiStage(link, a["device"], a["axis"], a["deg_per_step"], clock=clock,
+                                    poll_interval_s=a["poll_interval_s"],
+                                    max_retries=a["max_retries"],
+                                    tolerance_steps=a["tolerance_steps"])
+        except ValueError as exc:
+            link.close()
+            raise InputError(f"{source}: stage: {exc}") from None
+        return BuiltStage(zaber, zaber.close, lambda: int(zaber.retries), timeout)
+    if driver == "smc100":
+        from drivers.smc100 import Smc100Stage
+
+        link = open_serial(a["url"], baudrate=a["baudrate"], timeout_s=a["timeout_s"],
+                           xonxoff=True, device="smc100")
+        try:
+            smc = Smc100Stage(link, a["address"], clock=clock, units_per_deg=a["units_per_deg"],
+                              tolerance_deg=a["tolerance_deg"],
+                              poll_interval_s=a["poll_interval_s"], max_retries=a["max_retries"])
+        except ValueError as exc:
+            link.close()
+            raise InputError(f"{source}: stage: {exc}") from None
+        return BuiltStage(smc, smc.close, lambda: int(smc.retries), timeout)
+    if driver == "cia402":
+        from drivers.cia402 import Cia402Stage
+
+        cia = Cia402Stage.open(a["config"], clock=clock, interface=a["interface"],
+                               channel=a["channel"], bitrate=a["bitrate"])
+        return BuiltStage(cia, cia.close, lambda: int(cia.retries), timeout)
+    from drivers.manual import ManualStage
+
+    if operator is None:
+        raise InputError(f"{source}: stage.driver: manual needs an operator")
+    manual = ManualStage(operator, a["config"])
+    return BuiltStage(manual, manual.close, lambda: 0, timeout)
 
 
 def build_channel(bus: Any, bus_number: int, address: int, clock: Clock) -> Ads1100:

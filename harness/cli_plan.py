@@ -99,6 +99,12 @@ def sim_station_config(n_units: int) -> StationConfig:
 
 def run_plan(args: argparse.Namespace) -> int:
     cfg = sim_station_config(args.sim_units) if args.sim else load_station(Path(args.station))
+    if cfg.table is None:
+        # the planner's own message names the keys; this one also says where to get a table
+        raise InputError(f"{cfg.source}: table: missing (the planner needs the table's travel "
+                         "and motion: add [table] with min_deg, max_deg, max_speed_deg_s, "
+                         "accel_deg_s2, in_position_s; `harness station init` writes a "
+                         "commented one)")
     spec = load_product_spec(cfg.product_spec)
     targets = Targets(bias_mps2=args.target_bias_u, scale_error_ppm=args.target_scale_u,
                       misalignment_deg=args.target_misalignment_u)

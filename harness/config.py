@@ -326,6 +326,9 @@ class StationConfig:
     sha256: str
     source: str
     extra: dict[str, Any] = field(default_factory=dict)
+    #: ``[i2c] simulated = true``: the ADS1100 driver reads simulated units on simulated buses
+    #: (for bringing up a real stage before the plate is wired)
+    simulated_i2c: bool = False
 
     def mounting_of_run(self, run: int) -> str:
         return self.mountings[run % len(self.mountings)]
@@ -456,6 +459,7 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
                           f"[{table.min_deg:g}, {table.max_deg:g}]°")
     i2c = top.table("i2c", {})
     default_bus = i2c.integer("bus", 1, lo=0, hi=255)
+    simulated_i2c = i2c.boolean("simulated", False)
     i2c.done()
     slots: list[SlotConfig] = []
     seen: dict[tuple[int, int], str] = {}
@@ -492,7 +496,8 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
         station_id=station_id, g_mps2=g, g_source=g_source, stage=stage, slots=tuple(slots),
         plan=plan, runs=runs, mountings=mountings, table=table,
         product_spec=(base / spec).resolve(), reports_dir=(base / reports).resolve(),
-        key_file=None if key is None else (base / key).resolve(), sha256=digest, source=source)
+        key_file=None if key is None else (base / key).resolve(), sha256=digest, source=source,
+        simulated_i2c=simulated_i2c)
 
 
 def load_station(path: Path) -> StationConfig:
@@ -502,12 +507,16 @@ def load_station(path: Path) -> StationConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# Plan files: a station's [plan] and data rate on their own (written by ``harness plan``)
+# Plan files: a station's [plan] and the axes' data rate (written by ``harness plan``)
+#
+# The file is shaped like the station file's own tables: ``[plan]`` pastes into it as it is,
+# and ``[axis]`` holds the keys to set on every ``[[slot.axis]]``. Files written before
+# ``[axis]`` existed carry ``data_rate_sps`` at the top level; they are still read.
 
 
 @dataclass(frozen=True)
 class PlanFile:
-    """A ``[plan]`` table (as a station file has it) and the data rate of every axis."""
+    """A ``[plan]`` table (as a station file has it) and the data rate of every axis, SPS."""
 
     plan: dict[str, Any]
     data_rate_sps: int
@@ -516,9 +525,17 @@ class PlanFile:
 
 def parse_plan_file(data: Mapping[str, Any], source: str) -> PlanFile:
     top = _Table(source, "", dict(data))
-    rate = top.integer("data_rate_sps", 8)
+    where = top
+    if top.has("axis"):
+        if top.has("data_rate_sps"):
+            raise top.fail("data_rate_sps", "give it in [axis] only (the top-level key is the "
+                           "older form of the same setting)")
+        where = top.table("axis")
+    rate = where.integer("data_rate_sps", 8)
     if rate not in ADS1100_MIN_CODE:
-        raise top.fail("data_rate_sps", f"expected one of 8, 16, 32, 128, got {rate}")
+        raise where.fail("data_rate_sps", f"expected one of 8, 16, 32, 128, got {rate}")
+    if where is not top:
+        where.done()
     raw = top.raw("plan")
     if not isinstance(raw, dict):
         raise top.fail("plan", f"expected a table, got {raw!r}")
@@ -533,7 +550,8 @@ def load_plan_file(path: Path) -> PlanFile:
 
 
 def plan_file_text(plan: Mapping[str, Any], data_rate_sps: int, comment: str = "") -> str:
-    """TOML text of a plan file (numbers, strings and lists of numbers only)."""
+    """TOML text of a plan file (numbers, strings and lists of numbers only): ``[plan]`` to
+    paste into the station file, ``[axis]`` with the keys to set on every ``[[slot.axis]]``."""
     def value(v: Any) -> str:
         if isinstance(v, bool) or not isinstance(v, int | float | str | list):
             raise InputError(f"plan file: cannot write {v!r}")
@@ -544,6 +562,8 @@ def plan_file_text(plan: Mapping[str, Any], data_rate_sps: int, comment: str = "
         return repr(float(v)) if isinstance(v, float) else str(v)
 
     lines = [f"# {line}" for line in comment.splitlines()]
-    lines += [f"data_rate_sps = {int(data_rate_sps)}", "", "[plan]"]
+    lines += ["# Paste [plan] into the station file; set the keys of [axis] on every "
+              "[[slot.axis]].", "", "[plan]"]
     lines += [f"{k} = {value(v)}" for k, v in plan.items()]
+    lines += ["", "[axis]", f"data_rate_sps = {int(data_rate_sps)}"]
     return "\n".join(lines) + "\n"
