@@ -1,6 +1,6 @@
 """``harness simulate stage``: serve a simulated stage controller on a pseudo-terminal.
 
-    harness simulate stage --protocol zaber-ascii|smc100 [--time-scale X] [--fault SPEC]...
+    harness simulate stage --protocol zaber-ascii|smc100|cia402 [--time-scale X] [--fault SPEC]...
 
 The device path (e.g. ``/dev/pts/7``) is printed alone on the first line of stdout, so a
 script or a test can ``readline()`` it and open it with the real driver; the simulator serves
@@ -12,6 +12,10 @@ Fault specs: ``NAME[,key=value...]``, persistent unless ``count=N`` is given, e.
 ``--fault slow,delay_s=0.5``, parsed by the simulator's own ``parse_fault``
 (:data:`drivers.sim.zaber_sim.FAULTS`; the SMC100 simulator's ``FaultKind`` values).
 
+``--protocol cia402`` serves a CiA 402 drive (node ``--address``, 1000 counts/°) behind a
+simulated slcan USB-CAN adapter on the pty (:mod:`drivers.sim.slcan_bridge`): a station file
+reaches it with ``interface = "slcan"``, ``channel = "<the pty>"``. It takes no ``--fault``.
+
 This module imports no driver at import time (only when a simulator is started), so the core
 stays hardware-free and the SMC100 simulator is needed only for ``--protocol smc100``.
 """
@@ -19,16 +23,19 @@ stays hardware-free and the SMC100 simulator is needed only for ``--protocol smc
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from types import FrameType
 from typing import Any
 
 from harness.errors import HarnessError, InputError
 
-PROTOCOLS = ("zaber-ascii", "smc100")
+PROTOCOLS = ("zaber-ascii", "smc100", "cia402")
+#: Encoder counts per degree of the simulated CiA 402 drive (what its station file must say).
+CIA402_COUNTS_PER_DEG = 1000.0
 
 
 def _positive(text: str) -> float:
@@ -48,7 +55,7 @@ def register(sub: Any) -> None:
         description="Serve a simulated device on a pseudo-terminal for a driver to talk to.")
     targets = p.add_subparsers(dest="target", required=True, metavar="DEVICE")
     s: argparse.ArgumentParser = targets.add_parser(
-        "stage", help="a stage controller (Zaber ASCII or Newport SMC100)",
+        "stage", help="a stage controller (Zaber ASCII, Newport SMC100 or CiA 402 on slcan)",
         description="Serve a simulated stage controller on a pty: prints the device path on "
                     "the first line of stdout, serves until SIGINT/SIGTERM, exits 0.")
     s.add_argument("--protocol", choices=PROTOCOLS, default="zaber-ascii",
@@ -59,7 +66,8 @@ def register(sub: Any) -> None:
                    help="inject a fault, NAME[,key=value...] (persistent unless count=N); "
                         "repeatable")
     s.add_argument("--address", type=int, default=1,
-                   help="device address (Zaber 1..99, SMC100 1..31; default 1)")
+                   help="device address (Zaber 1..99, SMC100 1..31, CiA 402 node id 1..127; "
+                        "default 1)")
     s.add_argument("--homed", action="store_true",
                    help="zaber-ascii: start referenced (no homing needed)")
     s.add_argument("--start-deg", type=float, default=0.0,
@@ -101,15 +109,47 @@ def build_stage_simulator(protocol: str, clock: Any, world: Any, *, address: int
                      f"{', '.join(PROTOCOLS)}")
 
 
+@contextlib.contextmanager
+def _served(args: argparse.Namespace, clock: Any, world: Any) -> Iterator[str]:
+    """The simulator for ``args`` running on a pty; yields the pty's path."""
+    if args.protocol != "cia402":
+        from drivers.sim.serial_transport import PtyServer
+
+        sim = build_stage_simulator(args.protocol, clock, world, address=args.address,
+                                    homed=args.homed, start_deg=args.start_deg,
+                                    faults=args.fault)
+        with PtyServer(sim) as server:
+            yield server.port
+        return
+    import can
+
+    from drivers.sim.cia402_sim import Cia402DriveSim, unique_channel
+    from drivers.sim.slcan_bridge import SlcanPtyBridge
+
+    if args.fault:
+        raise InputError("--fault: the cia402 simulator takes no faults from the command line")
+    if not 1 <= args.address <= 127:
+        raise InputError(f"--address {args.address}: a CANopen node id is 1..127")
+    channel = unique_channel()
+    drive = Cia402DriveSim.start(channel, clock=clock, world=world, node_id=args.address,
+                                 counts_per_deg=CIA402_COUNTS_PER_DEG,
+                                 power_on_angle_deg=args.start_deg)
+    bus = can.Bus(interface="virtual", channel=channel)
+    bridge = SlcanPtyBridge(bus).start()
+    try:
+        yield bridge.port
+    finally:
+        bridge.stop()
+        bus.shutdown()
+        drive.close()
+
+
 def run_stage(args: argparse.Namespace) -> int:
     from drivers.base import ScaledClock
-    from drivers.sim.serial_transport import PtyServer
     from drivers.sim.world import World
 
     clock = ScaledClock(args.time_scale)
     world = World(clock)
-    sim = build_stage_simulator(args.protocol, clock, world, address=args.address,
-                                homed=args.homed, start_deg=args.start_deg, faults=args.fault)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -117,9 +157,9 @@ def run_stage(args: argparse.Namespace) -> int:
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with PtyServer(sim) as server:
-            print(server.port, flush=True)
-            print(f"harness simulate: {args.protocol} stage on {server.port} at time scale "
+        with _served(args, clock, world) as port:
+            print(port, flush=True)
+            print(f"harness simulate: {args.protocol} stage on {port} at time scale "
                   f"{args.time_scale:g}; SIGINT or SIGTERM stops it", file=sys.stderr,
                   flush=True)
             while not stop.wait(0.2):  # a timed wait: signal handlers run between waits
