@@ -19,12 +19,22 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from harness import cli_accept, cli_fit, cli_layout, cli_plan, cli_scan, cli_simulate
+    from harness import (
+        cli_accept,
+        cli_check,
+        cli_fit,
+        cli_layout,
+        cli_plan,
+        cli_scan,
+        cli_simulate,
+        cli_station,
+    )
 
     parser = _Parser(prog="harness", description=__doc__)
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (cli_accept, cli_fit, cli_layout, cli_plan, cli_scan, cli_simulate):
+    for module in (cli_accept, cli_fit, cli_layout, cli_plan, cli_scan, cli_simulate,
+                   cli_check, cli_station):
         module.register(sub)
     return parser
 
