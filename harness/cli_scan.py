@@ -1,7 +1,10 @@
-"""``harness scan --bus N``: which ADS1100 addresses (0x48–0x4F) answer on a station's I2C bus.
+"""``harness scan --bus N``: which ADS1100 addresses (0x48–0x4F) answer on a station's I2C bus;
+``harness scan --serial``: the serial ports of this machine, for a stage's ``url``.
 
 Each address is probed with a 3-byte read and no write, so configured converters are left as
 they are. ``--expect`` turns the listing into a station check: exit 2 naming the missing ones.
+Serial ports are listed by pyserial (``serial.tools.list_ports``): device, description, and
+hardware id (USB vendor:product and serial number, what a udev rule matches on).
 """
 
 from __future__ import annotations
@@ -45,10 +48,14 @@ def _bus_number(text: str) -> int:
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
-        "scan", help="list the ADS1100 I2C addresses that answer on a bus",
+        "scan", help="list the ADS1100 I2C addresses that answer on a bus, or the serial ports",
         description="Probe 0x48–0x4F on /dev/i2c-N with a 3-byte read (no write, so a "
-                    "configured converter is not disturbed) and list the addresses that answer.")
-    p.add_argument("--bus", type=_bus_number, required=True, help="I2C bus number N (/dev/i2c-N)")
+                    "configured converter is not disturbed) and list the addresses that answer; "
+                    "or list the serial ports.")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--bus", type=_bus_number, help="I2C bus number N (/dev/i2c-N)")
+    what.add_argument("--serial", action="store_true",
+                      help="list the serial ports: device, description, hardware id")
     p.add_argument("--expect", type=_address_list, default=None,
                    help="addresses that must answer, e.g. 0x48,0x49 (exit 2 if any is missing)")
     p.add_argument("--attempts", type=int, default=2,
@@ -57,7 +64,24 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def run_serial(args: argparse.Namespace) -> int:
+    from serial.tools import list_ports
+
+    ports = sorted(list_ports.comports(), key=lambda p: p.device)
+    if args.json:
+        json.dump({"serial_ports": [{"device": p.device, "description": p.description,
+                                     "hwid": p.hwid} for p in ports]}, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    lines = [f"{p.device}  {p.description}  {p.hwid}" for p in ports]
+    lines.append(f"{len(ports)} serial port{'' if len(ports) == 1 else 's'}")
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.serial:
+        return run_serial(args)
     if args.attempts < 1:
         raise InputError(f"--attempts {args.attempts}: expected at least 1")
     bus = i2c.open_bus(args.bus)
