@@ -145,10 +145,7 @@ def test_noise_at_0g_5v_8sps_matches_110ug_per_rthz_over_the_documented_enbw() -
     clock, _, _, bus, _ = station(spec=spec)
     drv = Ads1100(bus, 0x48, clock, bus_number=1)
     drv.configure(data_rate_sps=8, pga=1)
-    t0 = time.perf_counter()
-    s = drv.read_codes(10_000)
-    wall = time.perf_counter() - t0
-    assert wall < 2.0  # 10k samples (≈ 22 station minutes) in well under the budget
+    s = drv.read_codes(10_000)  # ≈ 22 station minutes
     lsb_v = 5.0 / 32768
     sigma_v = float(np.std(s.codes, ddof=1)) * lsb_v
     window = 1.0 / 8

@@ -27,7 +27,8 @@ from drivers.sim.world import World
 
 NODE = 5
 CPD = 1000.0  # counts per degree, the EDS defaults assume it
-SDO_TIMEOUT_S = 0.05  # real seconds: short silent-node tests, yet far above the ~0.1 ms SDO RTT
+SDO_TIMEOUT_S = 0.25  # real seconds: what a silent node costs a test; an answer must come in it on
+#                      a loaded machine too (the SDO round trip is ~0.1 ms idle)
 
 Pair = tuple[Cia402DriveSim, Cia402Stage]
 PairFactory = Callable[..., Pair]

@@ -38,7 +38,7 @@ class Cia402Machine(RuleBasedStateMachine):
                                         notifier_cycle_s=0.02)
         config = Cia402Config(node_id=NODE, counts_per_deg=CPD, tolerance_deg=TOL_DEG,
                               velocity_deg_s=45.0, acceleration_deg_s2=90.0,
-                              sdo_timeout_s=0.1, read_retries=1, notifier_cycle_s=0.02)
+                              sdo_timeout_s=1.0, read_retries=1, notifier_cycle_s=0.02)
         try:
             self.stage = Cia402Stage.open(config, clock=self.clock, interface="virtual",
                                           channel=channel)

@@ -71,7 +71,7 @@ def test_zaber_stage_served_on_a_pty_to_the_real_driver(
     assert port.startswith("/dev/")
     clock = ScaledClock(SCALE)
     stage = ZaberAsciiStage.open(port, 1, 1, deg_per_step=DEFAULT_DEG_PER_STEP, clock=clock,
-                                 timeout_s=0.5)
+                                 timeout_s=2.0)
     try:
         assert stage.identity().model == "50081"
         assert not stage.status().homed

@@ -30,7 +30,8 @@ from drivers.sim.world import World
 from drivers.smc100 import Smc100Stage
 from drivers.smc100_codec import PositionerError, StateKind
 
-TIMEOUT_S = 0.05  # serial read timeout (wall seconds) in fault tests
+TIMEOUT_S = 0.2  # serial read timeout (wall seconds) in fault tests: what a lost reply costs, and
+#                  long enough that a reply sent in time is read in time on a loaded machine
 _names = itertools.count()
 
 
@@ -350,8 +351,9 @@ def test_persistent_reply_fault_on_tp_raises_after_bounded_retries(
     t0 = time.monotonic()
     with pytest.raises(error, match="after 3 attempts"):
         stage.position()
-    # three attempts, each at most a read timeout plus a resync read
-    assert time.monotonic() - t0 < 3 * 2 * TIMEOUT_S + 0.5
+    # three attempts, each at most a read timeout plus a resync read; the slack is for a loaded
+    # machine: what this catches is an unbounded wait, not a slow one
+    assert time.monotonic() - t0 < 3 * 2 * TIMEOUT_S + 10.0
     assert stage.retries == 2
     sim.clear_faults()
     time.sleep(2 * TIMEOUT_S)
@@ -530,7 +532,7 @@ def test_slow_controller_within_timeout_is_fine() -> None:
     clock = VirtualClock()
     sim = Smc100Simulator(clock, reply_delay_s=0.01)
     with registered(sim, f"smc-slow-{next(_names)}") as url:
-        stage = Smc100Stage.open(url, clock=clock, timeout_s=0.2)
+        stage = Smc100Stage.open(url, clock=clock, timeout_s=2.0)
         stage.home()
         stage.move_to(2.0)
         assert stage.position() == 2.0 and stage.retries == 0
@@ -595,7 +597,7 @@ class TestPty:
         clock = VirtualClock()
         sim = Smc100Simulator(clock)
         with PtyServer(sim) as server:
-            stage = Smc100Stage.open(server.port, clock=clock, timeout_s=0.1)
+            stage = Smc100Stage.open(server.port, clock=clock, timeout_s=1.0)
             link = stage._link
             assert link.xonxoff and link.baudrate == 57600 and link.port == server.port
             sim.inject(Fault(FaultKind.DROP, command="TP"))

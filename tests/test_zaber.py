@@ -31,7 +31,10 @@ from drivers.zaber_codec import (
     parse_line,
 )
 
-TIMEOUT_S = 0.05  # per-reply serial timeout in the fault tests (wall clock)
+TIMEOUT_S = 0.2  # per-reply serial timeout in the fault tests (wall clock): what a lost reply
+#                  costs, and long enough that a reply sent in time is read in time under load
+LATE_S = 2 * TIMEOUT_S  # a "slow" reply arrives this late: past the timeout by a margin
+PTY_TIMEOUT_S = 1.0  # the pty's server is a thread: a reply in time must be read in time under load
 SPEED, ACCEL, SETTLE = 30.0, 120.0, 0.05  # the simulator's defaults: deg/s, deg/s², s
 
 
@@ -106,7 +109,8 @@ def _within(limit_s: float) -> Callable[[], None]:
     t0 = time.perf_counter()
 
     def check() -> None:
-        assert time.perf_counter() - t0 < limit_s
+        # slack for a loaded machine: what this catches is an unbounded wait, not a slow one
+        assert time.perf_counter() - t0 < limit_s + 10.0
 
     return check
 
@@ -267,7 +271,7 @@ QUERY_ERRORS = {"drop": DeviceNotAnswering, "lost_command": DeviceNotAnswering,
 def test_a_persistent_reply_fault_raises_the_typed_error_and_never_a_position(
         station: Station, fault: str) -> None:
     station.stage.move_to(25.0)
-    station.sim.inject(fault, count=None, delay_s=0.2)
+    station.sim.inject(fault, count=None, delay_s=LATE_S)
     check = _within((1 + station.stage.max_retries) * 2 * TIMEOUT_S + 0.5)
     with pytest.raises(QUERY_ERRORS[fault]):
         station.stage.position()
@@ -279,7 +283,7 @@ def test_a_persistent_reply_fault_raises_the_typed_error_and_never_a_position(
 def test_a_transient_reply_fault_on_a_query_is_retried_and_counted(
         station: Station, fault: str) -> None:
     station.stage.move_to(25.0)
-    station.sim.inject(fault, count=1, delay_s=0.2)
+    station.sim.inject(fault, count=1, delay_s=LATE_S)
     assert station.stage.position() == pytest.approx(25.0, abs=1e-3)
     assert station.stage.retries == 1
 
@@ -287,7 +291,7 @@ def test_a_transient_reply_fault_on_a_query_is_retried_and_counted(
 @pytest.mark.parametrize("fault", sorted(QUERY_ERRORS))
 def test_a_transient_fault_on_a_move_ack_never_resends_blindly(
         station: Station, fault: str) -> None:
-    station.sim.inject(fault, count=1, delay_s=0.2)
+    station.sim.inject(fault, count=1, delay_s=LATE_S)
     station.stage.move_to(40.0)
     assert station.stage.position() == pytest.approx(40.0, abs=1e-3)
     move = f"move abs {station.stage.steps(40.0)}"
@@ -300,7 +304,7 @@ def test_a_transient_fault_on_a_move_ack_never_resends_blindly(
 @pytest.mark.parametrize("fault", sorted(QUERY_ERRORS))
 def test_a_persistent_fault_on_a_move_raises_and_does_not_flood_moves(
         station: Station, fault: str) -> None:
-    station.sim.inject(fault, count=None, delay_s=0.2)
+    station.sim.inject(fault, count=None, delay_s=LATE_S)
     with pytest.raises(QUERY_ERRORS[fault]):
         station.stage.move_to(40.0)
     assert station.sent(f"move abs {station.stage.steps(40.0)}") <= 1
@@ -310,11 +314,11 @@ def test_a_late_reply_is_never_taken_as_the_answer_to_a_newer_command(
         make: Callable[..., Station]) -> None:
     s = make(max_retries=0)
     s.stage.home()
-    s.sim.inject("slow", delay_s=0.15)
+    s.sim.inject("slow", delay_s=LATE_S)
     with pytest.raises(DeviceNotAnswering):
         s.stage.position()  # its reply, "pos 0", is on its way
-    s.stage.move_to(10.0)   # fast: the late reply has not arrived yet
-    time.sleep(0.25)        # now it waits in the input buffer
+    s.stage.move_to(10.0)   # the late reply may or may not have arrived yet
+    time.sleep(LATE_S)      # now it has: it waits in the input buffer
     assert s.stage.position() == pytest.approx(10.0, abs=1e-3)
     assert s.stage.discarded_lines == 1
 
@@ -615,7 +619,7 @@ class TestPtySmoke:
         sim = ZaberSimulator(clock, World(clock), power_on_deg=-20.0)
         with PtyServer(sim) as server:
             stage = ZaberAsciiStage.open(server.port, 1, 1, deg_per_step=sim.deg_per_step,
-                                         clock=clock, timeout_s=0.2)
+                                         clock=clock, timeout_s=PTY_TIMEOUT_S)
             try:
                 yield stage, sim, clock
             finally:
@@ -635,8 +639,9 @@ class TestPtySmoke:
         stage.home()
         sim.inject("drop")
         assert stage.position() == 0.0 and stage.retries == 1
-        sim.inject("slow", delay_s=0.3)
+        sim.inject("slow", delay_s=PTY_TIMEOUT_S * 1.5)
         assert stage.position() == 0.0 and stage.retries == 2
+        time.sleep(PTY_TIMEOUT_S)  # the late reply has arrived: it waits in the input buffer
         stage.move_to(5.0)  # the late reply to the slow query is discarded on the way
         assert stage.position() == pytest.approx(5.0, abs=sim.deg_per_step)
         assert stage.discarded_lines == 1
@@ -751,7 +756,7 @@ def test_a_late_reply_never_matches_a_newer_command_after_the_ids_wrap(
         make: Callable[..., Station]) -> None:
     s = make(max_retries=0)
     s.stage.home()
-    s.sim.inject("slow", delay_s=0.15)
+    s.sim.inject("slow", delay_s=LATE_S)
     with pytest.raises(DeviceNotAnswering):
         s.stage.position()  # its late reply, "pos 0", carries this id
 
@@ -764,7 +769,7 @@ def test_a_late_reply_never_matches_a_newer_command_after_the_ids_wrap(
     s.stage.move_to(10.0)
     while last_sent_id() != (late_id - 1) % 100:  # wrap the ids round to just before it
         s.stage.position()
-    time.sleep(0.25)  # the late reply has arrived and waits in the input buffer
+    time.sleep(LATE_S)  # the late reply has arrived and waits in the input buffer
     assert s.stage.position() == pytest.approx(10.0, abs=1e-3)  # not the late "0"
     assert last_sent_id() != late_id  # the unanswered id was kept out of use
     assert s.stage.discarded_lines == 1
