@@ -135,6 +135,8 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
                 entry.update(_axis_entry(analysis, opts))
                 for run_entry, rd in zip(entry["runs"], d.runs, strict=True):
                     run_entry["angle_deg"] = [float(x) for x in rd.angle_deg]
+                    # the per-position mean codes: a report plots the raw data it was fitted to
+                    run_entry["code"] = [float(x) for x in rd.code]
                 entry["compensation"]["leave_one_out"] = [c.to_dict() for c in loo]
         entry["checks"] = [c.to_dict() for c in checks]
         axes_out[name] = entry
@@ -167,6 +169,8 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
             "product_spec_sha256": spec.sha256,
             "journal_sha256": journal_sha256,
             "journal_records": len(journal.records),
+            # bounded retries the drivers recovered over the whole acquisition
+            "retries": None if journal.end is None else journal.end.get("retries"),
             "started_utc_ms": start["utc_ms"],
             "finished_utc_ms": finished_utc_ms,
             "method": "exact",
