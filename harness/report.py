@@ -1,175 +1,326 @@
-"""Self-contained HTML reports (plots embedded as PNG data URIs, no external files): one page
-per unit from its passport, and a lot summary page over several passports."""
+"""Self-contained HTML reports (plots inline as SVG, no external files): one page per unit from
+its passport, and a lot summary page over several passports. The unit page links to the lot
+page (``index.html`` in the same folder) and the lot page to each unit page (``<unit>.html``)."""
 
 from __future__ import annotations
 
+import datetime as dt
 import html
-import io
 import multiprocessing
 import os
+import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # no display on a station PC service or in CI
-import matplotlib.pyplot as plt
-from matplotlib.figure import Figure
+from harness.report_labels import (
+    DASH,
+    PARAMETERS,
+    check_columns,
+    check_label,
+    has_u,
+    measured,
+    plain,
+    spelled,
+    with_unit,
+)
+from harness.report_plots import codes_figure, convergence_figure, runs_figure
 
 _STYLE = """
-body{font-family:system-ui,sans-serif;margin:2em;max-width:70em;color:#222}
-table{border-collapse:collapse;margin:0.5em 0 1.5em}
-td,th{border:1px solid #bbb;padding:0.2em 0.6em;text-align:right}
-th{background:#eee} td.l,th.l{text-align:left}
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;padding:0 1em;
+ color:#222;font-size:15px;line-height:1.4}
+h1{font-size:1.6em;margin:0.3em 0} h2{margin-top:1.6em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:0.5em 0 1.2em}
+td,th{border:1px solid #bbb;padding:0.25em 0.6em;text-align:right;vertical-align:top;
+ white-space:nowrap}
+th{background:#eee} td.l,th.l{text-align:left;white-space:normal}
 .PASS{color:#060;font-weight:bold}.FAIL{color:#b00;font-weight:bold}
-.ERROR,.INCOMPLETE{color:#a60;font-weight:bold} .fail{background:#fdd}
-svg{max-width:100%;height:auto}
+.ERROR,.INCOMPLETE{color:#a60;font-weight:bold} tr.fail td{background:#fdd}
+.summary{border:2px solid #888;border-radius:6px;padding:0.6em 1em;margin:0.8em 0 1.2em}
+.s-FAIL{border-color:#b00;background:#fff5f5}.s-PASS{border-color:#060;background:#f5fff5}
+.s-ERROR,.s-INCOMPLETE{border-color:#a60;background:#fffaf0} .verdict{font-size:1.5em}
+.summary ul{margin:0.3em 0}
+.banner{background:#b00;color:#fff;font-weight:bold;padding:0.8em 1em;font-size:1.15em;
+ border-radius:6px}
+figure{margin:0.5em 0 1.5em} figure svg{width:100%;height:auto}
+table.checks{width:100%} td.rule{min-width:14em}
+figcaption{font-size:0.9em;color:#444} code{font-size:0.9em;color:#555}
 """
 
 
-def _svg(fig: Figure) -> str:
-    """Inline SVG: vector output skips rasterisation, the page stays self-contained."""
-    buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight")
-    plt.close(fig)
-    text = buf.getvalue()
-    return text[text.index("<svg"):]
-
-
-def _fmt(x: Any, digits: int = 6) -> str:
-    if x is None:
-        return "–"
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
+def _e(x: Any) -> str:
     return html.escape(str(x))
 
 
-_NAMES = ("bias_mps2", "scale_error_ppm", "misalignment_deg")
+def anchor(axis: str, check: str) -> str:
+    """The id of a check's row on its unit page (letters, digits, - and _ only)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", f"check-{axis}-{check}")
 
 
-def _axis_figure(axis: str, entry: dict[str, Any]) -> str:
-    """One figure per axis: residuals against angle per run; the convergence traces of the three
-    parameters in units of each run's own tolerance band (|y| ≤ 1 is inside the band); the runs'
-    values with their uncertainties, relative to the pooled value in pooled uncertainties."""
-    fig, (res, conv_ax, runs_ax) = plt.subplots(
-        1, 3, figsize=(12, 3.2), gridspec_kw={"width_ratios": (1.4, 1.2, 1)})
-    for run in entry["runs"]:
-        res.plot(run["angle_deg"], [r * 1e3 for r in run["residuals_mps2"]], ".-", ms=2,
-                 lw=0.5, label=f"run {run['run']}")
-    res.axhline(0.0, color="k", lw=0.5)
-    res.set_xlabel("table angle, deg")
-    res.set_ylabel("residual, mm/s²")
-    res.set_title(f"axis {axis}: residuals", fontsize=9)
-    res.legend(fontsize=6, ncol=2)
-    styles = dict(zip(_NAMES, ("-", "--", ":"), strict=True))
-    for i, conv in enumerate(entry["convergence"]["per_run"]):
-        for name in _NAMES:
-            trace, tol = conv.get("trace", {}).get(name), conv["tolerance"][name]
-            if not trace or not tol:
-                continue
-            final = conv["final"][name]
-            y = [None if v is None else (v - final) / tol for v in trace]
-            conv_ax.plot(conv["n_rows"], y, styles[name], lw=0.6, color=f"C{i}")
-    conv_ax.axhspan(-1.0, 1.0, alpha=0.15)
-    conv_ax.set_ylim(-6.0, 6.0)
-    conv_ax.set_xlabel("measurements")
-    conv_ax.set_ylabel("(estimate − final) / band")
-    conv_ax.set_title("convergence: bias —, scale --, misalignment ··", fontsize=9)
-    pooled = entry["pooled"]
-    for j, name in enumerate(_NAMES):
-        u0 = pooled[name + "_u"] or 1.0
-        xs = [r["run"] + 0.15 * (j - 1) for r in entry["runs"]]
-        ys = [(r[name] - pooled[name]) / u0 for r in entry["runs"]]
-        es = [r[name + "_u"] / u0 for r in entry["runs"]]
-        runs_ax.errorbar(xs, ys, yerr=es, fmt="o", ms=3, capsize=2, label=name)
-    runs_ax.axhspan(-1.0, 1.0, alpha=0.15)
-    runs_ax.axhline(0.0, color="k", lw=0.6)
-    runs_ax.set_xlabel("run")
-    runs_ax.set_ylabel("(run − pooled) / pooled u")
-    runs_ax.set_title("runs ± u against the pooled value", fontsize=9)
-    runs_ax.legend(fontsize=6)
-    return _svg(fig)
+def utc_text(ms: Any) -> str:
+    """Milliseconds since the epoch as a UTC date and time; a dash if absent."""
+    if not isinstance(ms, int) or isinstance(ms, bool):
+        return DASH
+    return dt.datetime.fromtimestamp(ms / 1000.0, dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
-def unit_page(doc: dict[str, Any]) -> str:
-    """The HTML page of one unit's passport."""
-    unit = html.escape(str(doc["unit"]))
+def axis_verdict(doc: Mapping[str, Any], entry: Mapping[str, Any]) -> str:
+    """The verdict of one axis from its own checks: FAIL if one fails; an axis the analysis
+    never reached (no pooled result) of an ERROR/INCOMPLETE unit carries the unit's verdict."""
+    if any(c["verdict"] != "pass" for c in entry["checks"]):
+        return "FAIL"
+    if "pooled" not in entry:
+        return str(doc["verdict"]) if doc["verdict"] in ("ERROR", "INCOMPLETE") else "FAIL"
+    return "PASS"
+
+
+def failing_checks(doc: Mapping[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    return [(axis, c) for axis, entry in doc["axes"].items() for c in entry["checks"]
+            if c["verdict"] != "pass"]
+
+
+def _head(title: str) -> str:
+    return (f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{_e(title)}"
+            f"</title><style>{_STYLE}</style></head><body>")
+
+
+def _banner(problem: str | None) -> str:
+    if problem is None:
+        return ""
+    return (f"<div class='banner' id='seal-banner'>SEAL DOES NOT HOLD: {_e(problem)}. "
+            "This page shows content that is not the sealed record; do not accept it.</div>")
+
+
+def _check_value(c: Mapping[str, Any]) -> str:
+    return with_unit(measured(c["value"], c["u"]) if has_u(c) else plain(c["value"]), c["unit"])
+
+
+def _summary(doc: Mapping[str, Any], unit: str) -> str:
     verdict = str(doc["verdict"])
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{unit}</title>"
-             f"<style>{_STYLE}</style></head><body>",
-             f"<h1>Passport {unit} <span class='{verdict}'>{verdict}</span></h1>",
-             f"<p>{html.escape(str(doc['verdict_reason']))}</p>",
-             "<table>"]
-    tr = doc["traceability"]
-    for label, value in (("lot", doc["lot"]), ("product", doc["product"]),
-                         ("station", doc["station"]["id"]),
-                         ("g, m/s²", doc["station"]["g_mps2"]),
-                         ("software", f"{tr['software_version']} {tr['git_revision'][:12]}"),
-                         ("journal sha256", tr["journal_sha256"]),
-                         ("seal sha256", doc.get("seal", {}).get("sha256", "unsealed"))):
-        parts.append(f"<tr><th class='l'>{label}</th><td class='l'>{_fmt(value)}</td></tr>")
-    parts.append("</table>")
+    out = [f"<div class='summary s-{verdict}' id='summary'>",
+           f"<div><span class='verdict {verdict}'>{verdict}</span> — unit {_e(unit)}, lot "
+           f"<a href='index.html'>{_e(doc['lot'])}</a></div>",
+           f"<div>{_e(doc['verdict_reason'])}</div>"]
+    failed = failing_checks(doc)
+    if failed:
+        out.append("<div>Failing checks:</div><ul>")
+        for axis, c in failed:
+            out.append(f"<li><a href='#{anchor(axis, c['name'])}'>axis {_e(axis)}: "
+                       f"{_e(check_label(c['name']))}</a> <code>{_e(c['name'])}</code>: "
+                       f"{_check_value(c)}, limit {with_unit(plain(c['limit']), c['unit'])} "
+                       f"({_e(spelled(c['rule']))})</li>")
+        out.append("</ul>")
+    axes = " · ".join(
+        f"<a href='#axis-{_e(axis)}'>axis {_e(axis)}</a> <span class='{v}'>{v}</span>"
+        for axis, v in ((a, axis_verdict(doc, e)) for a, e in doc["axes"].items()))
+    out.append(f"<div>{axes} · <a href='#events'>events and retries "
+               f"({len(doc.get('events') or [])})</a></div></div>")
+    return "\n".join(out)
+
+
+def _meta(doc: Mapping[str, Any]) -> str:
+    tr, st = doc["traceability"], doc["station"]
+    seal = doc.get("seal") or {}
+    sealed = DASH if not seal else (
+        f"sha256 {seal.get('sha256', DASH)}" + (" + HMAC" if "hmac_sha256" in seal else ""))
+    rows = (("lot", f"<a href='index.html'>{_e(doc['lot'])}</a> (lot page)"),
+            ("product", _e(doc["product"])),
+            ("started", _e(utc_text(tr.get("started_utc_ms")))),
+            ("finished", _e(utc_text(tr.get("finished_utc_ms")))),
+            ("station", _e(st["id"])),
+            ("operator", _e(st["operator"])),
+            ("local gravity g", _e(f"{with_unit(plain(st['g_mps2']), 'm/s^2')} "
+                                   f"({st['g_source']})")),
+            ("software", _e(f"{tr['software_version']} (revision {tr['git_revision'][:12]})")),
+            ("journal sha256", f"<code>{_e(tr['journal_sha256'])}</code>"),
+            ("seal", f"<code>{_e(sealed)}</code>"))
+    return "<table>" + "".join(f"<tr><th class='l'>{k}</th><td class='l'>{v}</td></tr>"
+                               for k, v in rows) + "</table>"
+
+
+def _parameters_table(doc: Mapping[str, Any], entry: Mapping[str, Any]) -> str:
+    limits = doc["spec"]["limits"]
+    head = "".join(f"<th>{label}, {u}</th>" for _, label, u in PARAMETERS)
+    out = [f"<table><tr><th class='l'></th>{head}<th>residual RMS, m/s²</th>"
+           "<th>converged at</th></tr>"]
+    rows = [(f"run {int(r['run']) + 1}", r, r.get("converged_at")) for r in entry["runs"]]
+    rows.append(("<b>pooled</b>", entry["pooled"], entry["convergence"]["converged_at"]))
+    for label, r, conv in rows:
+        cells = "".join(f"<td>{measured(r[n], r[n + '_u'])}</td>" for n, _, _ in PARAMETERS)
+        out.append(f"<tr><th class='l'>{label}</th>{cells}"
+                   f"<td>{plain(r['residual_rms_mps2'])}</td><td>{plain(conv)}</td></tr>")
+    lim = "".join(f"<td>{_limit(limits, n, '±')}</td>" for n, _, _ in PARAMETERS)
+    out.append(f"<tr><th class='l'>limit</th>{lim}<td>{_limit(limits, 'residual_rms_mps2', '≤')}"
+               f"</td><td></td></tr></table>")
+    return "\n".join(out)
+
+
+def _limit(limits: Mapping[str, Any], name: str, sign: str) -> str:
+    spec = limits.get(name)
+    return DASH if not isinstance(spec, dict) else f"{sign}{plain(spec.get('limit'))}"
+
+
+def _checks_table(axis: str, entry: Mapping[str, Any]) -> str:
+    out = ["<table class='checks'><tr><th class='l'>check</th><th>value</th><th>u</th>"
+           "<th>limit</th>"
+           "<th class='l'>rule</th><th>verdict</th></tr>"]
+    for c in entry["checks"]:
+        ok = c["verdict"] == "pass"
+        value, u = check_columns(c)
+        out.append(f"<tr id='{anchor(axis, c['name'])}'{'' if ok else ' class=fail'}>"
+                   f"<td class='l'>{_e(check_label(c['name']))} <code>{_e(c['name'])}</code>"
+                   f"</td><td>{value}</td><td>{u}</td>"
+                   f"<td>{with_unit(plain(c['limit']), c['unit'])}</td>"
+                   f"<td class='l rule'>{_e(spelled(c['rule']))}</td>"
+                   f"<td class='{'PASS' if ok else 'FAIL'}'>{'pass' if ok else 'FAIL'}</td></tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _figure(svg: str | None, caption: str) -> str:
+    return "" if svg is None else f"<figure>{svg}<figcaption>{caption}</figcaption></figure>"
+
+
+def _axis_section(doc: Mapping[str, Any], axis: str, entry: Mapping[str, Any]) -> str:
+    verdict = axis_verdict(doc, entry)
+    out = [f"<h2 id='axis-{_e(axis)}'>Axis {_e(axis)} <span class='{verdict}'>{verdict}</span>"
+           "</h2>"]
+    if "pooled" in entry:
+        out.append(_parameters_table(doc, entry))
+        out.append(f"<p>Values ± standard uncertainty u, rounded to two significant digits "
+                   f"of u; converged at: the measurement from which the estimate stays within "
+                   f"tolerance. The misalignment measures "
+                   f"{_e(entry['misalignment_measures'])}.</p>")
+    out.append(_checks_table(axis, entry))
+    if "pooled" in entry:
+        e = dict(entry)
+        out.append(_figure(codes_figure(axis, e),
+                           "Top: mean ADC code of each position against the read-back table "
+                           "angle (run 1 in full colour, the other runs faint) and the model "
+                           "fitted to run 1. Bottom: residual (measured − fitted) of every run, "
+                           "in mm/s²."))
+        out.append(_figure(convergence_figure(axis, e),
+                           "Each run's estimate from its first n measurements, in the "
+                           "parameter's unit; shaded: each run's final value ± the convergence "
+                           "tolerance; dashed: where the axis counts as converged. The y range "
+                           "is cut to ±4 tolerances, so the first estimates leave the panel."))
+        out.append(_figure(runs_figure(axis, e),
+                           "Each run's value ± u; grey line and band: the pooled value ± its u. "
+                           "Runs that scatter beyond their error bars fail the χ² check."))
+    return "\n".join(out)
+
+
+def _events(doc: Mapping[str, Any]) -> str:
+    events = list(doc.get("events") or [])
+    retries = doc["traceability"].get("retries")
+    retry_events = sum(1 for ev in events if ev.get("kind") == "retry")
+    out = ["<h2 id='events'>Events and retries</h2>",
+           f"<p>Bounded retries recovered by the drivers: "
+           f"{DASH if retries is None else plain(retries)} in total; "
+           f"positions with retries: {retry_events}. Events: {len(events)}.</p>"]
+    if events:
+        out.append("<table><tr><th class='l'>kind</th><th class='l'>device</th><th>run</th>"
+                   "<th>position</th><th>station time, s</th><th class='l'>message</th></tr>")
+        for ev in events:
+            run, index = ev.get("run"), ev.get("index")
+            out.append(f"<tr><td class='l'>{_e(ev.get('kind'))}</td>"
+                       f"<td class='l'>{_e(ev.get('device'))}</td>"
+                       f"<td>{DASH if run is None else int(run) + 1}</td>"
+                       f"<td>{DASH if index is None else int(index) + 1}</td>"
+                       f"<td>{plain(ev.get('t_s'))}</td>"
+                       f"<td class='l'>{_e(ev.get('message'))}</td></tr>")
+        out.append("</table>")
+    return "\n".join(out)
+
+
+def unit_page(doc: dict[str, Any], seal_problem: str | None = None) -> str:
+    """The HTML page of one unit's passport; ``seal_problem`` (why the seal does not hold)
+    puts a banner at the top."""
+    unit = str(doc["unit"])
+    parts = [_head(f"Passport {unit}"), _banner(seal_problem),
+             f"<h1>Passport {_e(unit)} <span class='{doc['verdict']}'>{_e(doc['verdict'])}"
+             "</span></h1>", _summary(doc, unit), _meta(doc)]
     for axis, entry in doc["axes"].items():
-        a = html.escape(axis)
-        parts.append(f"<h2>Axis {a}</h2>")
-        if "pooled" in entry:
-            parts.append("<table><tr><th class='l'></th><th>bias, m/s²</th><th>scale error, "
-                         "ppm</th><th>misalignment, deg</th><th>residual RMS, m/s²</th>"
-                         "<th>converged at</th></tr>")
-            rows = [(f"run {r['run']}", r, r.get("converged_at")) for r in entry["runs"]]
-            rows.append(("pooled", entry["pooled"], entry["convergence"]["converged_at"]))
-            for label, r, conv in rows:
-                parts.append(
-                    f"<tr><th class='l'>{label}</th>"
-                    f"<td>{_fmt(r['bias_mps2'])} ± {_fmt(r['bias_mps2_u'], 2)}</td>"
-                    f"<td>{_fmt(r['scale_error_ppm'])} ± {_fmt(r['scale_error_ppm_u'], 2)}</td>"
-                    f"<td>{_fmt(r['misalignment_deg'])} ± "
-                    f"{_fmt(r['misalignment_deg_u'], 2)}</td>"
-                    f"<td>{_fmt(r['residual_rms_mps2'], 3)}</td><td>{_fmt(conv)}</td></tr>")
-            parts.append("</table>")
-            parts.append(f"<p>Δα measures {html.escape(entry['misalignment_measures'])}.</p>")
-        parts.append("<table><tr><th class='l'>check</th><th>value</th><th>u</th>"
-                     "<th>limit</th><th class='l'>rule</th><th>verdict</th></tr>")
-        for c in entry["checks"]:
-            cls = "" if c["verdict"] == "pass" else " class='fail'"
-            parts.append(f"<tr{cls}><td class='l'>{html.escape(c['name'])}</td>"
-                         f"<td>{_fmt(c['value'])}</td><td>{_fmt(c['u'], 2)}</td>"
-                         f"<td>{_fmt(c['limit'])} {html.escape(c['unit'])}</td>"
-                         f"<td class='l'>{html.escape(c['rule'])}</td>"
-                         f"<td>{c['verdict']}</td></tr>")
-        parts.append("</table>")
-        if "pooled" in entry:
-            parts.append(f"<div class='plot'>{_axis_figure(axis, entry)}</div>")
+        parts.append(_axis_section(doc, axis, entry))
+    parts.append(_events(doc))
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def lot_page(docs: Sequence[dict[str, Any]], title: str) -> str:
-    """A lot summary: one row per unit with its verdict and pooled parameters per axis."""
+def _distinct(values: Sequence[Any]) -> str:
+    return ", ".join(_e(v) for v in dict.fromkeys(values)) or DASH
+
+
+def _lot_limits(docs: Sequence[Mapping[str, Any]]) -> str:
+    out = []
+    for sha, doc in {d["spec"]["sha256"]: d for d in docs}.items():
+        lim = doc["spec"]["limits"]
+        parts = [f"{label} {_limit(lim, n, '±')} {u}".replace(" °", "°")
+                 for n, label, u in PARAMETERS]
+        out.append(f"<p>Limits ({_e(doc['spec']['product'])}, spec <code>{_e(sha[:12])}</code>):"
+                   f" {', '.join(parts)}; a parameter passes when |value| + "
+                   f"{plain(doc['spec']['guard_band_u'])}·u is within its limit.</p>")
+    return "\n".join(out)
+
+
+def lot_page(docs: Sequence[dict[str, Any]], title: str,
+             seal_problems: Mapping[str, str] | None = None) -> str:
+    """A lot summary: per unit and axis the pooled parameters ± u, the axis's own verdict and
+    its failing checks, linked to the unit pages; ``seal_problems`` (unit → why its seal does
+    not hold) puts a banner at the top."""
     counts: dict[str, int] = {}
     for d in docs:
         counts[d["verdict"]] = counts.get(d["verdict"], 0) + 1
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>"
-             f"{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
-             f"<h1>{html.escape(title)}</h1><p>" + ", ".join(
-                 f"<span class='{k}'>{k}</span> {v}" for k, v in sorted(counts.items())) + "</p>",
-             "<table><tr><th class='l'>unit</th><th>verdict</th><th class='l'>axis</th>"
-             "<th>bias, m/s²</th><th>scale error, ppm</th><th>misalignment, deg</th>"
-             "<th class='l'>reason</th></tr>"]
+    problems = dict(seal_problems or {})
+    starts = [d["traceability"].get("started_utc_ms") for d in docs]
+    ends = [d["traceability"].get("finished_utc_ms") for d in docs]
+    starts_i = [s for s in starts if isinstance(s, int)]
+    ends_i = [s for s in ends if isinstance(s, int)]
+    parts = [_head(title),
+             _banner("; ".join(f"{u}: {p}" for u, p in problems.items()) if problems else None),
+             f"<h1>{_e(title)}</h1>",
+             "<div class='summary'>" + ", ".join(
+                 f"<span class='{k}'>{k}</span> {v}" for k, v in sorted(counts.items()))
+             + f" of {len(docs)} units</div>",
+             "<table>"
+             f"<tr><th class='l'>measured</th><td class='l'>"
+             f"{_e(utc_text(min(starts_i) if starts_i else None))} to "
+             f"{_e(utc_text(max(ends_i) if ends_i else None))}</td></tr>"
+             f"<tr><th class='l'>station</th><td class='l'>"
+             f"{_distinct([d['station']['id'] for d in docs])}</td></tr>"
+             f"<tr><th class='l'>operator</th><td class='l'>"
+             f"{_distinct([d['station']['operator'] for d in docs])}</td></tr>"
+             f"<tr><th class='l'>software</th><td class='l'>"
+             f"{_distinct([d['traceability']['software_version'] for d in docs])}</td></tr>"
+             "</table>",
+             _lot_limits(docs),
+             "<table><tr><th class='l'>unit</th><th>unit verdict</th><th class='l'>axis</th>"
+             "<th>axis verdict</th>"
+             + "".join(f"<th>{label}, {u}</th>" for _, label, u in PARAMETERS)
+             + "<th class='l'>failing checks of the axis</th></tr>"]
     for d in docs:
-        for axis, entry in d["axes"].items():
+        unit = str(d["unit"])
+        page = f"{unit}.html"
+        axes = list(d["axes"].items())
+        for i, (axis, entry) in enumerate(axes):
             p = entry.get("pooled")
-            vals = ("<td>–</td>" * 3 if p is None else
-                    f"<td>{_fmt(p['bias_mps2'])}</td><td>{_fmt(p['scale_error_ppm'])}</td>"
-                    f"<td>{_fmt(p['misalignment_deg'])}</td>")
-            parts.append(f"<tr><td class='l'>{html.escape(str(d['unit']))}</td>"
-                         f"<td class='{d['verdict']}'>{d['verdict']}</td>"
-                         f"<td class='l'>{html.escape(axis)}</td>{vals}"
-                         f"<td class='l'>{html.escape(str(d['verdict_reason']))}</td></tr>")
-    parts.append("</table></body></html>")
+            vals = "".join(f"<td>{DASH if p is None else measured(p[n], p[n + '_u'])}</td>"
+                           for n, _, _ in PARAMETERS)
+            failed = ", ".join(
+                f"<a href='{_e(page)}#{anchor(axis, c['name'])}'>{_e(check_label(c['name']))}"
+                f"</a>" for c in entry["checks"] if c["verdict"] != "pass") or DASH
+            av = axis_verdict(d, entry)
+            head = "" if i else (
+                f"<td class='l' rowspan='{len(axes)}'><a href='{_e(page)}'>{_e(unit)}</a>"
+                + (" <b class='FAIL'>seal does not hold</b>" if unit in problems else "")
+                + f"</td><td class='{d['verdict']}' rowspan='{len(axes)}'>{d['verdict']}</td>")
+            parts.append(f"<tr>{head}<td class='l'>{_e(axis)}</td><td class='{av}'>{av}</td>"
+                         f"{vals}<td class='l'>{failed}</td></tr>")
+    parts.append("</table><p>Values ± standard uncertainty, pooled over the unit's runs. "
+                 "A unit fails when any check of any axis fails; each axis shows the verdict "
+                 "of its own checks.</p></body></html>")
     return "\n".join(parts)
 
 
