@@ -185,6 +185,7 @@ def run_replay(args: argparse.Namespace) -> int:
     from harness.seal import load_key, seal, write_passport
 
     key = load_key(args.key_file)  # a keyed station's replay must verify with its key
+    _refuse_passport(args.journal)
     try:
         doc = passport_for_journal(args.journal)
     except JournalError as exc:
@@ -197,21 +198,48 @@ def run_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_report(args: argparse.Namespace) -> int:
-    from harness.report import lot_page, unit_page, write_text_atomic
+def _refuse_passport(path: Path) -> None:
+    """A passport given where a journal belongs is named as such, not parsed line by line."""
+    try:
+        doc = json.loads(path.read_bytes())
+    except (OSError, ValueError, RecursionError):
+        return  # not one JSON document: the journal reader says what is wrong with it
+    if isinstance(doc, dict) and "seal" in doc and "verdict" in doc:
+        raise InputError(f"{path}: a passport, not a journal: `harness verify` checks its seal, "
+                         "`harness report` renders it")
 
-    docs = []
+
+def run_report(args: argparse.Namespace) -> int:
+    """Exit 0 when every seal holds, 1 when one does not (the page is written with a banner
+    saying so), 2 for a file that is not a passport."""
+    from harness.report import lot_page, unit_page, write_text_atomic
+    from harness.seal import JOURNAL_NOT_PASSPORT, SealState, check_file, load_key
+
+    key = load_key(None)  # the HMAC is checked too where the station key is in the environment
+    docs, problems = [], {}
     for path in args.passports:
+        result = check_file(path, key)
+        if result.message == JOURNAL_NOT_PASSPORT:
+            raise InputError(f"{path}: {JOURNAL_NOT_PASSPORT}")
         try:
-            docs.append(json.loads(path.read_text(encoding="utf-8")))
+            doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"{path}: cannot read a passport ({exc.__class__.__name__})"
                              ) from None
+        if result.state is not SealState.OK:
+            problems[str(doc.get("unit", path.name)) if isinstance(doc, dict) else path.name] = \
+                f"{path.name}: {result.message}"
+        docs.append(doc)
     try:
-        text = unit_page(docs[0]) if len(docs) == 1 else lot_page(docs, f"Lot {docs[0]['lot']}")
-    except (KeyError, TypeError) as exc:
+        if len(docs) == 1:
+            text = unit_page(docs[0], next(iter(problems.values()), None))
+        else:
+            text = lot_page(docs, f"Lot {docs[0]['lot']}", problems)
+    except (KeyError, TypeError, AttributeError) as exc:
         raise InputError(f"not a passport: missing {exc}") from None
     write_text_atomic(args.output, text)
     print(args.output)
-    return 0
+    for why in problems.values():
+        print(f"harness report: seal does not hold: {why}", file=sys.stderr)
+    return 1 if problems else 0
 

@@ -265,6 +265,16 @@ def _lot_limits(docs: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def _lot_limit_row(docs: Sequence[Mapping[str, Any]]) -> str:
+    """The limits under the table's head, when every unit was judged by the same spec."""
+    if len({d["spec"]["sha256"] for d in docs}) != 1:
+        return ""
+    limits = docs[0]["spec"]["limits"]
+    return ("<tr><th class='l' colspan='4'>limit</th>"
+            + "".join(f"<th>{_limit(limits, n, '±')}</th>" for n, _, _ in PARAMETERS)
+            + "<th></th></tr>")
+
+
 def lot_page(docs: Sequence[dict[str, Any]], title: str,
              seal_problems: Mapping[str, str] | None = None) -> str:
     """A lot summary: per unit and axis the pooled parameters ± u, the axis's own verdict and
@@ -299,7 +309,8 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
              "<table><tr><th class='l'>unit</th><th>unit verdict</th><th class='l'>axis</th>"
              "<th>axis verdict</th>"
              + "".join(f"<th>{label}, {u}</th>" for _, label, u in PARAMETERS)
-             + "<th class='l'>failing checks of the axis</th></tr>"]
+             + "<th class='l'>failing checks of the axis</th></tr>"
+             + _lot_limit_row(docs)]
     for d in docs:
         unit = str(d["unit"])
         page = f"{unit}.html"
@@ -313,7 +324,8 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
                 f"</a>" for c in entry["checks"] if c["verdict"] != "pass") or DASH
             av = axis_verdict(d, entry)
             head = "" if i else (
-                f"<td class='l' rowspan='{len(axes)}'><a href='{_e(page)}'>{_e(unit)}</a>"
+                f"<td rowspan='{len(axes)}' style='text-align:left'><a href='{_e(page)}'>"
+                f"{_e(unit)}</a>"
                 + (" <b class='FAIL'>seal does not hold</b>" if unit in problems else "")
                 + f"</td><td class='{d['verdict']}' rowspan='{len(axes)}'>{d['verdict']}</td>")
             parts.append(f"<tr>{head}<td class='l'>{_e(axis)}</td><td class='{av}'>{av}</td>"

@@ -102,6 +102,9 @@ def check_seal(document: Any, key: bytes | None = None) -> SealCheck:
                                    hmac.new(key, raw, hashlib.sha256).hexdigest().encode()):
             return SealCheck(SealState.ALTERED, "HMAC does not match (resealed without the key?)")
         return SealCheck(SealState.OK, "sha256 and HMAC hold")
+    if "hmac_sha256" in s:  # the sha256 alone anyone can recompute after an edit
+        return SealCheck(SealState.OK, f"sha256 holds; HMAC NOT checked (no key given: "
+                                       f"--key-file or {KEY_ENV})")
     return SealCheck(SealState.OK, "sha256 holds")
 
 
@@ -115,7 +118,11 @@ def check_file(path: Path, key: bytes | None = None) -> SealCheck:
     try:
         doc = json.loads(data.decode("utf-8"))
     except (ValueError, RecursionError):  # bad UTF-8/JSON, over-long integers, deep nesting
+        if _is_journal(data):
+            return SealCheck(SealState.UNREADABLE, JOURNAL_NOT_PASSPORT)
         return SealCheck(SealState.UNREADABLE, "not JSON")
+    if _is_journal(data):  # a journal of one record is one JSON object
+        return SealCheck(SealState.UNREADABLE, JOURNAL_NOT_PASSPORT)
     result = check_seal(doc, key)
     if result.state is SealState.OK:
         try:
@@ -125,6 +132,20 @@ def check_file(path: Path, key: bytes | None = None) -> SealCheck:
         if data != canonical + b"\n":
             return SealCheck(SealState.ALTERED, "file differs from its canonical form")
     return result
+
+
+JOURNAL_NOT_PASSPORT = ("a journal, not a passport: `harness replay JOURNAL` recomputes its "
+                        "passport")
+
+
+def _is_journal(data: bytes) -> bool:
+    """Whether ``data`` starts like a journal: a first line that is a JSON object with the
+    journal's ``seq`` and ``prev`` chain fields."""
+    try:
+        first = json.loads(data.split(b"\n", 1)[0].decode("utf-8"))
+    except (ValueError, RecursionError):
+        return False
+    return isinstance(first, dict) and "seq" in first and "prev" in first and "type" in first
 
 
 def write_atomic(path: Path, data: bytes) -> None:

@@ -839,8 +839,9 @@ def test_a_keyed_passport_verifies_with_the_key_file_or_the_environment(
     passport = str(keyed["passport"])
     code, out, _ = verify(capsys, passport, "--key-file", str(keyed["key_file"]))
     assert code == 0 and out == f"{passport}: ok: sha256 and HMAC hold\n"
-    code, out, _ = verify(capsys, passport)  # no key: the sha256 alone
-    assert code == 0 and out == f"{passport}: ok: sha256 holds\n"
+    code, out, _ = verify(capsys, passport)  # no key: the sha256 alone, and it says so
+    assert code == 0 and out == (f"{passport}: ok: sha256 holds; HMAC NOT checked (no key "
+                                 f"given: --key-file or {KEY_ENV})\n")
     monkeypatch.setenv(KEY_ENV, KEY)
     code, out, _ = verify(capsys, passport)
     assert code == 0 and out == f"{passport}: ok: sha256 and HMAC hold\n"
