@@ -45,7 +45,7 @@ th{background:#eee} td.l,th.l{text-align:left;white-space:normal}
 .banner{background:#b00;color:#fff;font-weight:bold;padding:0.8em 1em;font-size:1.15em;
  border-radius:6px}
 figure{margin:0.5em 0 1.5em} figure svg{width:100%;height:auto}
-table.checks{width:100%} td.rule{min-width:14em}
+table.checks{width:100%} td.rule{min-width:11em} table.checks code{overflow-wrap:anywhere}
 figcaption{font-size:0.9em;color:#444} code{font-size:0.9em;color:#555}
 """
 
