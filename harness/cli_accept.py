@@ -205,8 +205,8 @@ def _refuse_passport(path: Path) -> None:
     except (OSError, ValueError, RecursionError):
         return  # not one JSON document: the journal reader says what is wrong with it
     if isinstance(doc, dict) and "seal" in doc and "verdict" in doc:
-        raise InputError(f"{path}: a passport, not a journal: `harness verify` checks its seal, "
-                         "`harness report` renders it")
+        raise InputError(f"journal does not verify: {path}: line 1: a passport, not a journal: "
+                         "`harness verify` checks its seal, `harness report` renders it")
 
 
 def run_report(args: argparse.Namespace) -> int:

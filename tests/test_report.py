@@ -345,5 +345,5 @@ def test_replay_on_a_passport_says_it_is_a_passport(
     passport = lot["folder"] / "SIM-0001.passport.json"
     assert main(["replay", str(passport)]) == 2
     err = capsys.readouterr().err
-    assert err == (f"harness replay: {passport}: a passport, not a journal: `harness verify` "
-                   "checks its seal, `harness report` renders it\n")
+    assert err == (f"harness replay: journal does not verify: {passport}: line 1: a passport, "
+                   "not a journal: `harness verify` checks its seal, `harness report` renders it\n")
