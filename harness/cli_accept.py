@@ -4,8 +4,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import json
+import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -17,25 +21,34 @@ from harness.seal import StorageError
 
 def register(sub: Any) -> None:
     p = sub.add_parser("accept", help="run the acceptance of a plate (the main job)",
-                       description="Step the table, read every unit, write sealed passports.")
+                       description="Step the table, read every unit, write sealed passports. "
+                                   "Every option is checked before anything moves: a usage "
+                                   "error is one line and exit code 2, with nothing written.")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true", help="the built-in simulated station")
     src.add_argument("--station", metavar="FILE", help="station configuration (TOML)")
     p.add_argument("--unit", metavar="SERIAL", action="append", default=[],
-                   help="unit serial, in plate order (repeatable)")
-    p.add_argument("--runs", type=int, help="runs per unit (default: the station's, 4)")
+                   help="unit serial, in plate order (repeatable); with --sim the simulated "
+                        "units' names (--unit A1 --unit A2: two units, A1 and A2)")
+    p.add_argument("--runs", type=int, help="runs per unit (default: the station's, 4; at "
+                                            "least what the product spec's checks compare)")
     p.add_argument("--reports-dir", metavar="DIR", help="output root")
-    p.add_argument("--lot", metavar="NAME", help="lot name (default: time stamped)")
-    p.add_argument("--resume", action="store_true", help="continue interrupted journals")
+    p.add_argument("--lot", metavar="NAME", help="lot name (default: time stamped); a lot "
+                                                 "with these units' journals needs --resume")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted journals of --lot NAME")
     p.add_argument("--operator-script", metavar="FILE", help="answers to operator prompts")
-    p.add_argument("--sim-units", type=int, default=2, metavar="N", help="simulated units")
-    p.add_argument("--sim-seed", type=int, default=0, metavar="S", help="simulation seed")
-    p.add_argument("--sim-stage", default="zaber-ascii",
-                   help="zaber-ascii, smc100, cia402 or manual")
+    p.add_argument("--sim-units", type=int, metavar="N",
+                   help="simulated units (default: one per --unit, else 2)")
+    p.add_argument("--sim-seed", type=int, metavar="S", help="simulation seed (default 0)")
+    p.add_argument("--sim-stage", metavar="NAME",
+                   help="zaber-ascii (default), smc100, cia402 or manual")
     p.add_argument("--sim-faulty-unit", action="append", default=[], metavar="SERIAL",
-                   help="that simulated unit gets errors outside the limits")
+                   help="that simulated unit (one of the plate's) gets errors outside the "
+                        "limits")
     p.add_argument("--sim-fault", action="append", default=[], metavar="NAME[@RUN:POSITION]",
-                   help="inject a simulator fault at that run and position (1-based)")
+                   help="inject a simulator fault at that run and position (1-based, within "
+                        "the plan)")
     p.add_argument("--sim-time-scale", type=float, metavar="X",
                    help="X station seconds per wall-clock second (default: as fast as possible)")
     p.add_argument("--sim-plan", metavar="FILE",
@@ -62,102 +75,123 @@ def register(sub: Any) -> None:
 
 
 def _pytest_args(args: argparse.Namespace) -> list[str]:
-    import suites
-
-    out = [str(Path(suites.__file__).resolve().parent), "-p", "no:cacheprovider",
+    # found, not imported: a package imported before pytest starts cannot be assertion-rewritten
+    spec = importlib.util.find_spec("suites")
+    assert spec is not None and spec.submodule_search_locations is not None
+    out = [str(Path(next(iter(spec.submodule_search_locations))).resolve()),
+           "-p", "fixtures.plugin", "-p", "no:cacheprovider",
            "-o", "addopts=", "-q" if not args.verbose else "-v", "-rN"]
     out += ["--sim"] if args.sim else ["--station", args.station]
     for u in args.unit:
         out += ["--unit", u]
     for flag, value in (("--runs", args.runs), ("--reports-dir", args.reports_dir),
-                        ("--lot", args.lot), ("--operator-script", args.operator_script)):
+                        ("--lot", args.lot), ("--operator-script", args.operator_script),
+                        ("--sim-units", args.sim_units), ("--sim-seed", args.sim_seed),
+                        ("--sim-stage", args.sim_stage),
+                        ("--sim-time-scale", args.sim_time_scale),
+                        ("--sim-plan", args.sim_plan)):
         if value is not None:
             out += [flag, str(value)]
     if args.resume:
         out.append("--resume")
-    if args.sim:
-        out += ["--sim-units", str(args.sim_units), "--sim-seed", str(args.sim_seed),
-                "--sim-stage", args.sim_stage]
-        for u in args.sim_faulty_unit:
-            out += ["--sim-faulty-unit", u]
-        for f in args.sim_fault:
-            out += ["--sim-fault", f]
-        if args.sim_time_scale is not None:
-            out += ["--sim-time-scale", str(args.sim_time_scale)]
-        if args.sim_plan is not None:
-            out += ["--sim-plan", args.sim_plan]
+    for u in args.sim_faulty_unit:
+        out += ["--sim-faulty-unit", u]
+    for f in args.sim_fault:
+        out += ["--sim-fault", f]
     return out
 
 
+@contextlib.contextmanager
+def _harness_plugin_only() -> Iterator[None]:
+    """pytest loads the harness plugin alone (``-p fixtures.plugin``), no plugin by entry
+    point: the acceptance does not depend on whatever else is installed, and pytest does not
+    mark every package of this distribution for assertion rewriting, which on a regular
+    (non-editable) install warns about ``harness`` and ``drivers``, imported already."""
+    name = "PYTEST_DISABLE_PLUGIN_AUTOLOAD"
+    before = os.environ.get(name)
+    os.environ[name] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[name]
+        else:
+            os.environ[name] = before
+
+
 class _Collector:
-    """Receives the plugin's verdicts at the end of the in-process pytest session."""
+    """Holds the in-process pytest session's config, whose acceptance run has the verdicts
+    (even when a signal cut pytest's own end short)."""
 
     def __init__(self) -> None:
-        self.verdicts: list[Any] = []
-        self.setup_error: str | None = None
-        self.problem: str | None = None
+        self.config: Any = None
 
-    def pytest_sessionfinish(self, session: Any) -> None:
+    def pytest_configure(self, config: Any) -> None:
+        self.config = config
+
+    def run(self) -> Any:
         from fixtures.plugin import RUN_KEY
 
-        run = session.config.stash.get(RUN_KEY, None)
-        if run is not None:
-            self.verdicts = list(run.verdicts)
-            self.setup_error = run.setup_error
-            self.problem = run.problem
+        return None if self.config is None else self.config.stash.get(RUN_KEY, None)
 
 
 def run_accept(args: argparse.Namespace) -> int:
     """Exit 0 all PASS, 1 any FAIL, 2 any ERROR/INCOMPLETE or a usage error; whenever it is 2,
-    one line on stderr says why (a storage fault naming the file, a busy station naming its
-    holder, an interrupt, or the first unit's reason)."""
-    from harness.config import check_name
+    one line on stderr says why (a usage error naming the option or key, a storage fault naming
+    the file, a busy station naming its holder, an interrupt, or the first unit's reason)."""
+    from fixtures.preflight import AcceptRequest, check_acceptance
+    from harness.accept import InterruptGuard
     from harness.lock import check_reports_dir, sim_station_lock, station_lock
 
-    # names first: a serial or lot is shown only through repr(), so control characters and
-    # look-alikes never reach the terminal raw
-    for serial in args.unit:
-        check_name("unit serial", serial)
-    if args.lot is not None:
-        check_name("lot", args.lot)
     # before pytest and the numeric stack load: a usage, storage or busy-station error is
     # reported within a fraction of a second, and a second run never opens the station's ports
-    if args.sim:
-        reports = Path(args.reports_dir) if args.reports_dir is not None else Path("reports")
-        if args.reports_dir is None:
-            try:
-                reports.mkdir(exist_ok=True)
-            except OSError as exc:
-                raise StorageError(f"reports folder {reports.resolve()}: cannot create "
-                                   f"({exc.strerror})") from None
-        check_reports_dir(reports)  # a folder the user names is never created
-        lock = sim_station_lock(reports)
-    else:
-        from harness.config import load_station
-
-        cfg = load_station(Path(args.station))
-        check_reports_dir(Path(args.reports_dir) if args.reports_dir else cfg.reports_dir)
-        lock = station_lock(cfg.station_id)
+    checked = check_acceptance(AcceptRequest.read(lambda name: getattr(args, name)))
+    reports = checked.reports_dir
+    if args.sim and args.reports_dir is None:
+        try:
+            reports.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise StorageError(f"reports folder {reports.resolve()}: cannot create "
+                               f"({exc.strerror})") from None
+    check_reports_dir(reports)  # a folder the user names is never created
+    lock = sim_station_lock(reports) if checked.station is None else \
+        station_lock(checked.station.station_id)
     import pytest
 
     collector = _Collector()
+    # SIGTERM stops pytest like SIGINT (the plugin guards the acquisition and the sealing);
+    # once pytest is done, signals are only recorded: the exit code is the verdicts'
+    signals = InterruptGuard().install()
     try:
-        code = pytest.main(_pytest_args(args), plugins=[collector])
+        with _harness_plugin_only():
+            code = int(pytest.main(_pytest_args(args), plugins=[collector]))
+    except KeyboardInterrupt:  # after the passports were sealed, in pytest's own summary
+        code = int(pytest.ExitCode.INTERRUPTED)
     finally:
+        signals.acquisition_over()
         lock.release()
-    verdicts = {v.verdict for v in collector.verdicts}
-    if not collector.verdicts:
-        why = collector.setup_error or f"pytest exited with {int(code)} before any verdict"
-        print(f"harness accept: {why}", file=sys.stderr)
+    try:
+        return _exit_code(collector.run(), code, signals.received)
+    finally:
+        signals.restore()
+
+
+def _exit_code(run: Any, pytest_code: int, received: list[str]) -> int:
+    verdicts = list(run.verdicts) if run is not None else []
+    if not verdicts:
+        why = run.setup_error if run is not None else None
+        if why is None and received:
+            why = f"interrupted by {received[0]} before the acquisition began; nothing was measured"
+        print(f"harness accept: {why or f'pytest exited with {pytest_code} before any verdict'}",
+              file=sys.stderr)
         return 2
-    if verdicts & {"ERROR", "INCOMPLETE"}:
-        first = next(v for v in collector.verdicts if v.verdict in ("ERROR", "INCOMPLETE"))
-        why = collector.problem or f"{first.unit} {first.verdict}: {first.reason}"
+    kinds = {v.verdict for v in verdicts}
+    if kinds & {"ERROR", "INCOMPLETE"}:
+        first = next(v for v in verdicts if v.verdict in ("ERROR", "INCOMPLETE"))
+        why = run.problem or f"{first.unit} {first.verdict}: {first.reason}"
         print(f"harness accept: {' '.join(str(why).split())}", file=sys.stderr)
         return 2
-    if "FAIL" in verdicts:
-        return 1
-    return 0
+    return 1 if "FAIL" in kinds else 0
 
 
 def run_verify(args: argparse.Namespace) -> int:

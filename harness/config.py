@@ -527,6 +527,11 @@ def parse_plan_file(data: Mapping[str, Any], source: str) -> PlanFile:
     return PlanFile(dict(raw), rate, source)
 
 
+def parse_plan(data: Mapping[str, Any], source: str) -> PlanConfig:
+    """A ``[plan]`` table on its own (a plan file's, or the simulated station's default)."""
+    return _plan(_Table(source, "plan", dict(data)))
+
+
 def load_plan_file(path: Path) -> PlanFile:
     data, _ = _load_toml(path, "plan file")
     return parse_plan_file(data, str(path))

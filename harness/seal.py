@@ -29,24 +29,30 @@ class StorageError(HarnessError):
     """Reports could not be written (folder missing, read-only, disk full)."""
 
 
-def load_key(path: Path | None = None, *, env: dict[str, str] | None = None) -> bytes | None:
-    """The station HMAC key: from ``path`` (must not be readable by group or others), else from
-    the environment variable, else None. Messages never contain the key."""
+def load_key(path: Path | None = None, *, env: dict[str, str] | None = None,
+             label: str | None = None) -> bytes | None:
+    """The station HMAC key: from ``path`` (a regular file not readable by group or others),
+    else from the environment variable, else None. ``label`` names the key in messages (a
+    station file's ``key_file``; default "station key file PATH"). Messages never contain the
+    key."""
     environ = os.environ if env is None else env
     if path is not None:
+        what = label or f"station key file {path}"
         try:
             st = path.stat()
         except OSError as exc:
-            raise InputError(f"station key file {path}: cannot read ({exc.strerror})") from None
+            raise InputError(f"{what}: cannot read ({exc.strerror})") from None
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{what}: not a regular file")
         if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise InputError(f"station key file {path}: readable by others "
+            raise InputError(f"{what}: readable by others "
                              f"(mode {stat.S_IMODE(st.st_mode):03o}); chmod 600 it")
         try:
             key = path.read_bytes().strip()
-        except OSError as exc:  # e.g. a folder
-            raise InputError(f"station key file {path}: cannot read ({exc.strerror})") from None
+        except OSError as exc:
+            raise InputError(f"{what}: cannot read ({exc.strerror})") from None
         if len(key) < 16:
-            raise InputError(f"station key file {path}: key shorter than 16 bytes")
+            raise InputError(f"{what}: key shorter than 16 bytes")
         return key
     value = environ.get(KEY_ENV)
     if value:

@@ -38,6 +38,10 @@ SIM_PREFIX = "SIM-"
 #: Sweep of the simulated station: the paper's plan, 16 samples (2 s at 8 SPS) per position.
 SIM_SAMPLES = 16
 SIM_SETTLE_S = 1.0
+#: The simulated station's ``[plan]`` (the paper's 0…90° in 1° steps) and runs, unless replaced.
+SIM_PLAN: Mapping[str, Any] = {"kind": "sweep", "start_deg": 0.0, "stop_deg": 90.0,
+                               "step_deg": 1.0, "samples": SIM_SAMPLES, "settle_s": SIM_SETTLE_S}
+SIM_RUNS = 4
 #: Real-time reply timeouts of the simulated station's stage drivers (the simulators answer in
 #: microseconds; the margin is for a loaded machine, where a late ordinary reply would look like
 #: an injected fault): serial stages, and the CiA 402 SDO client.
@@ -66,7 +70,7 @@ class SimStation:
     table_limits: dict[str, float] = field(default_factory=dict)
     closers: list[Callable[[], None]] = field(default_factory=list)
 
-    def station_table(self, *, product_spec: str, reports_dir: str, runs: int = 4,
+    def station_table(self, *, product_spec: str, reports_dir: str, runs: int = SIM_RUNS,
                       plan: dict[str, Any] | None = None, data_rate_sps: int = 8,
                       mountings: Sequence[str] | None = None) -> dict[str, Any]:
         """A station file's content for this plate (the embedded default station); ``plan``
@@ -85,10 +89,7 @@ class SimStation:
             "stage": dict(self.stage_table),
             "table": dict(self.table_limits),
             "runs": runs,
-            "plan": plan if plan is not None else {"kind": "sweep", "start_deg": 0.0,
-                                                   "stop_deg": 90.0, "step_deg": 1.0,
-                                                   "samples": SIM_SAMPLES,
-                                                   "settle_s": SIM_SETTLE_S},
+            "plan": dict(plan if plan is not None else SIM_PLAN),
             "slot": slots,
             "product_spec": product_spec,
             "reports_dir": reports_dir,
@@ -117,41 +118,7 @@ class SimStation:
 
     def parse_fault(self, spec: str) -> ScheduledFault:
         """The :class:`ScheduledFault` of a spec (see :meth:`schedule_fault`), not scheduled."""
-        text, _, where = spec.strip().partition("@")
-        run, position = 1, 1
-        if where:
-            r, sep, p = where.partition(":")
-            try:
-                run, position = int(r), int(p) if sep else 1
-            except ValueError:
-                raise ValueError(f"fault {spec!r}: expected NAME@RUN:POSITION") from None
-        if run < 1 or position < 1:
-            raise ValueError(f"fault {spec!r}: run and position count from 1")
-        name = text.split(",", 1)[0].strip()
-        if name in STATION_FAULTS:
-            kind, persistent, payload = _station_fault(text)
-            return ScheduledFault(spec, kind, run - 1, position - 1, persistent, "station",
-                                  payload)
-        persistent, payload = self._stage_fault(text)
-        return ScheduledFault(spec, name, run - 1, position - 1, persistent, "stage", payload)
-
-    def _stage_fault(self, text: str) -> tuple[bool, Any]:
-        driver = self.stage_table["driver"]
-        name = text.split(",", 1)[0].strip()
-        known = stage_faults(driver)
-        if known and name not in known and name not in _ALSO_KNOWN.get(driver, ()):
-            raise ValueError(f"fault {name!r}: expected one of {', '.join(known)} (the {driver} "
-                             f"simulator's) or a station fault ({', '.join(STATION_FAULTS)})")
-        if driver == "zaber-ascii":
-            zspec = zaber_sim.parse_fault(text, default_count=None)
-            return zspec.count is None, zspec
-        if driver == "smc100":
-            sfault = smc100_sim.parse_fault(text, default_count=None)
-            return sfault.count is None, sfault
-        if driver == "cia402":
-            return _cia402_fault(text)
-        raise ValueError(f"fault {text!r}: the manual stage has only the station faults "
-                         f"({', '.join(STATION_FAULTS)})")
+        return parse_fault(spec, self.stage_table["driver"])
 
     def _inject(self, fault: ScheduledFault) -> None:
         if fault.target == "stage":
@@ -252,6 +219,46 @@ def stage_faults(stage: str) -> tuple[str, ...]:
     if stage == "cia402":
         return tuple(k for k in CIA402_FAULTS if k not in _CIA402_NOT_AT_A_POSITION)
     return ()
+
+
+def parse_fault(spec: str, stage: str) -> ScheduledFault:
+    """The :class:`ScheduledFault` of ``NAME[,KEY=VALUE...][@RUN:POSITION]`` on the simulated
+    ``stage`` (see :meth:`SimStation.schedule_fault`), without a station: ``harness accept``
+    checks every fault before anything starts. Raises ValueError naming what is wrong."""
+    text, _, where = spec.strip().partition("@")
+    run, position = 1, 1
+    if where:
+        r, sep, p = where.partition(":")
+        try:
+            run, position = int(r), int(p) if sep else 1
+        except ValueError:
+            raise ValueError(f"fault {spec!r}: expected NAME@RUN:POSITION") from None
+    if run < 1 or position < 1:
+        raise ValueError(f"fault {spec!r}: run and position count from 1")
+    name = text.split(",", 1)[0].strip()
+    if name in STATION_FAULTS:
+        kind, persistent, payload = _station_fault(text)
+        return ScheduledFault(spec, kind, run - 1, position - 1, persistent, "station", payload)
+    persistent, payload = _stage_fault(text, stage)
+    return ScheduledFault(spec, name, run - 1, position - 1, persistent, "stage", payload)
+
+
+def _stage_fault(text: str, driver: str) -> tuple[bool, Any]:
+    name = text.split(",", 1)[0].strip()
+    known = stage_faults(driver)
+    if known and name not in known and name not in _ALSO_KNOWN.get(driver, ()):
+        raise ValueError(f"fault {name!r}: expected one of {', '.join(known)} (the {driver} "
+                         f"simulator's) or a station fault ({', '.join(STATION_FAULTS)})")
+    if driver == "zaber-ascii":
+        zspec = zaber_sim.parse_fault(text, default_count=None)
+        return zspec.count is None, zspec
+    if driver == "smc100":
+        sfault = smc100_sim.parse_fault(text, default_count=None)
+        return sfault.count is None, sfault
+    if driver == "cia402":
+        return _cia402_fault(text)
+    raise ValueError(f"fault {name!r}: expected a station fault ({', '.join(STATION_FAULTS)}); "
+                     "the manual stage has no faults of its own")
 
 
 def _options(text: str, allowed: Sequence[str]) -> dict[str, str]:
