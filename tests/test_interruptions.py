@@ -259,6 +259,10 @@ def test_sigint_and_sigterm_mid_run_stop_the_stage_and_leave_incomplete_passport
         assert code == 1, stdout + stderr  # tests failed; 2 would mean pytest was interrupted
         assert "KeyboardInterrupt" not in stdout + stderr
     assert "Traceback" not in stdout + stderr
+    # pytest's summary calls the cut-short tests what the verdict table calls the units
+    summary = stdout.splitlines()[-1]
+    assert summary.startswith("12 incomplete in "), stdout
+    assert "failed" not in stdout.split("passport verdicts")[0]
     # the stage: stopped after its last move
     calls = stage_log.read_text().split()
     assert calls[-1] == "stop" and "stop" not in calls[:moves_before]
@@ -307,6 +311,38 @@ def test_a_signal_after_the_acquisition_never_cuts_the_passports_short(tmp_path:
         assert check_file(passport).state is SealState.OK
         assert json.loads(passport.read_text())["verdict"] == "PASS"
     _no_temp_files(folder)
+
+
+_SIGNAL_IN_SUMMARY = """
+import signal, sys
+from _pytest.terminal import TerminalReporter
+summary = TerminalReporter.summary_stats
+def signal_then_summary(self):
+    signal.raise_signal(signal.{name})
+    summary(self)
+TerminalReporter.summary_stats = signal_then_summary
+from harness.cli import main
+raise SystemExit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_after_the_passports_were_sealed_leaves_the_verdict_s_exit_code(
+        sig: str, tmp_path: Path) -> None:
+    # the signal comes after the sealing and the verdict table, while pytest prints its last
+    # line: a SIGTERM used to end the process there with 143
+    spy = tmp_path / "spy.py"
+    spy.write_text(_SIGNAL_IN_SUMMARY.format(name=sig))
+    proc = subprocess.run([sys.executable, str(spy), "accept", "--sim", "--sim-units", "1",
+                           "--runs", "2", "--reports-dir", str(tmp_path), "--lot", "Z"],
+                          cwd=tmp_path, capture_output=True, text=True, check=False,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert "SIM-0001  PASS" in proc.stdout
+    assert proc.stdout.splitlines()[-1].startswith("6 passed in ")  # pytest's summary finished
+    passport = tmp_path / "Z" / "SIM-0001.passport.json"
+    assert check_file(passport).state is SealState.OK
 
 
 # --- in process: an interrupt never tears a journal record -----------------------------------
