@@ -43,7 +43,7 @@ def load_key(path: Path | None = None, *, env: dict[str, str] | None = None,
         except OSError as exc:
             raise InputError(f"{what}: cannot read ({exc.strerror})") from None
         if not stat.S_ISREG(st.st_mode):
-            raise InputError(f"{what}: not a regular file")
+            raise InputError(f"{what}: cannot read (not a regular file)")
         if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
             raise InputError(f"{what}: readable by others "
                              f"(mode {stat.S_IMODE(st.st_mode):03o}); chmod 600 it")

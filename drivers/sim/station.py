@@ -257,8 +257,8 @@ def _stage_fault(text: str, driver: str) -> tuple[bool, Any]:
         return sfault.count is None, sfault
     if driver == "cia402":
         return _cia402_fault(text)
-    raise ValueError(f"fault {name!r}: expected a station fault ({', '.join(STATION_FAULTS)}); "
-                     "the manual stage has no faults of its own")
+    raise ValueError(f"fault {text!r}: the manual stage has only the station faults "
+                     f"({', '.join(STATION_FAULTS)})")
 
 
 def _options(text: str, allowed: Sequence[str]) -> dict[str, str]:
