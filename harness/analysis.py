@@ -16,7 +16,9 @@ from harness.stats import Convergence, Repeatability, convergence, pooled_parame
 
 @dataclass(frozen=True)
 class RunData:
-    """The rows of one run of one axis (arrays in row order)."""
+    """The rows of one run of one axis (arrays in row order); ``run`` is the run's number as
+    people read it — from 1 on a station (the journal's 0-based index + 1), the CSV's label in
+    ``harness fit`` — and is what messages, passports and pages show."""
 
     run: int
     angle_deg: Sequence[float]

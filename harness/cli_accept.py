@@ -54,6 +54,9 @@ def register(sub: Any) -> None:
     p.add_argument("--sim-plan", metavar="FILE",
                    help="plan file for the simulated station (written by harness plan "
                         "--write-plan; default: the paper's plan)")
+    p.add_argument("--no-html", action="store_true",
+                   help="passports and journals only, no HTML pages (harness report renders "
+                        "them later)")
     p.add_argument("-v", "--verbose", action="store_true", help="pytest's per-test output")
     p.set_defaults(func=run_accept)
 
@@ -94,6 +97,8 @@ def _pytest_args(args: argparse.Namespace) -> list[str]:
             out += [flag, str(value)]
     if args.resume:
         out.append("--resume")
+    if args.no_html:
+        out.append("--no-html")
     for u in args.sim_faulty_unit:
         out += ["--sim-faulty-unit", u]
     for f in args.sim_fault:

@@ -75,8 +75,8 @@ def axis_data(journal: Journal) -> dict[str, AxisData]:
                 saturated += int(ch["saturated"])
                 off += abs(float(p["readback_deg"]) - float(p["commanded_deg"])) > \
                     ON_TARGET_TOLERANCE_DEG
-            comp.append(RunCompleteness(run, planned, len(positions), saturated, off))
-            runs.append(RunData(run=run, angle_deg=angles, code=codes,
+            comp.append(RunCompleteness(run + 1, planned, len(positions), saturated, off))
+            runs.append(RunData(run=run + 1, angle_deg=angles, code=codes,
                                 phase_deg=float(ax["phase_deg"][mounting]),
                                 t_s=[t - ts[0] for t in ts] if ts else None,
                                 mounting=mounting))

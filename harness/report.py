@@ -145,7 +145,7 @@ def _parameters_table(doc: Mapping[str, Any], entry: Mapping[str, Any]) -> str:
     head = "".join(f"<th>{label}, {u}</th>" for _, label, u in PARAMETERS)
     out = [f"<table><tr><th class='l'></th>{head}<th>residual RMS, m/s²</th>"
            "<th>converged at</th></tr>"]
-    rows = [(f"run {int(r['run']) + 1}", r, r.get("converged_at")) for r in entry["runs"]]
+    rows = [(f"run {int(r['run'])}", r, r.get("converged_at")) for r in entry["runs"]]
     rows.append(("<b>pooled</b>", entry["pooled"], entry["convergence"]["converged_at"]))
     for label, r, conv in rows:
         cells = "".join(f"<td>{measured(r[n], r[n + '_u'])}</td>" for n, _, _ in PARAMETERS)

@@ -27,14 +27,14 @@ _RC: dict[Any, Any] = {"font.size": 10.0, "axes.titlesize": 10.0, "axes.labelsiz
 def _svg(fig: Figure) -> str:
     """Inline SVG: vector output stays sharp at any zoom, the page stays self-contained."""
     buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight")
+    fig.savefig(buf, format="svg")
     plt.close(fig)
     text = buf.getvalue()
     return text[text.index("<svg"):]
 
 
 def _run_label(run: dict[str, Any]) -> str:
-    return f"run {int(run['run']) + 1}"
+    return f"run {int(run['run'])}"
 
 
 def _plain_ticks(ax: Axes) -> None:
@@ -64,7 +64,7 @@ def codes_figure(axis: str, entry: dict[str, Any]) -> str | None:
                  label=f"{_run_label(ref)}, fitted model")
         top.set_ylabel("mean ADC code")
         top.set_title(f"Axis {axis}: ADC code against table angle")
-        top.legend(loc="best", ncol=2)
+        top.legend(loc="lower right", ncol=2)  # codes rise with the angle: that corner is free
         top.grid(alpha=0.3)
         for i, run in enumerate(runs):
             bottom.plot(run["angle_deg"], [r * 1e3 for r in run["residuals_mps2"]], ".-",
@@ -74,6 +74,7 @@ def codes_figure(axis: str, entry: dict[str, Any]) -> str | None:
         bottom.set_ylabel("residual, mm/s²")
         bottom.legend(loc="upper right", ncol=len(runs))
         bottom.grid(alpha=0.3)
+        fig.tight_layout()
         return _svg(fig)
 
 
@@ -128,9 +129,9 @@ def runs_figure(axis: str, entry: dict[str, Any]) -> str:
             ax.axhspan(p - pu, p + pu, color="0.6", alpha=0.3, lw=0)
             ax.axhline(p, color="0.3", lw=0.8)
             for i, r in enumerate(runs):
-                ax.errorbar([int(r["run"]) + 1], [r[name]], yerr=[r[name + "_u"]], fmt="o",
+                ax.errorbar([int(r["run"])], [r[name]], yerr=[r[name + "_u"]], fmt="o",
                             ms=4, capsize=3, color=f"C{i}")
-            numbers = [int(r["run"]) + 1 for r in runs]
+            numbers = [int(r["run"]) for r in runs]
             ax.set_xticks(numbers)
             ax.set_xlim(min(numbers) - 0.5, max(numbers) + 0.5)
             ax.set_title(label)

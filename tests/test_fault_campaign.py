@@ -255,10 +255,13 @@ def run_row(row: Row) -> Outcome:
                                                   _continuous_channel))
         out = io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+            # the pages are not under test here, and they would be most of a row's CPU time
             code = main(["accept", "--sim", "--sim-units", "1", "--sim-stage", row.stage,
-                         "--sim-fault", row.spec, "--reports-dir", tmp, "--lot", "FC"])
+                         "--sim-fault", row.spec, "--reports-dir", tmp, "--lot", "FC",
+                         "--no-html"])
         wall = time.perf_counter() - start
         folder = Path(tmp) / "FC"
+        assert not list(folder.glob("*.html")), "--no-html wrote a page"
         passport = folder / "SIM-0001.passport.json"
         if not passport.exists():  # the acceptance broke down before any verdict
             return Outcome(row, int(code), "none", "no passport written", False, "no journal",
