@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from harness.errors import DesignError, InputError
 from harness.fit import FitResult, Mounting, Sweep, fit, make_sweep
@@ -19,11 +20,11 @@ class RunData:
     """The rows of one run of one axis (arrays in row order)."""
 
     run: int
-    angle_deg: Sequence[float]
-    code: Sequence[float]
-    phase_deg: Sequence[float] | float = 0.0
-    t_s: Sequence[float] | None = None
-    code_std: Sequence[float] | None = None
+    angle_deg: Sequence[float] | npt.NDArray[np.float64]
+    code: Sequence[float] | npt.NDArray[np.float64]
+    phase_deg: Sequence[float] | npt.NDArray[np.float64] | float = 0.0
+    t_s: Sequence[float] | npt.NDArray[np.float64] | None = None
+    code_std: Sequence[float] | npt.NDArray[np.float64] | None = None
     mounting: Sequence[str] | str | None = None
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from harness.analysis import AxisAnalysis, FitOptions, RunData, analyze_axis
 from harness.errors import DesignError, InputError
@@ -72,21 +73,26 @@ def nominal_k0(args: argparse.Namespace) -> float:
                                        data_rate_sps=args.data_rate, pga=args.pga)
 
 
+def _run_data(table: SweepTable, run: int, rows: npt.NDArray[np.intp]) -> RunData:
+    """One run's columns, picked out of the table by row index (views, not copies, when the
+    run's rows are consecutive in the file, as they usually are)."""
+    pick: slice | npt.NDArray[np.intp] = rows
+    if rows.size and int(rows[-1]) - int(rows[0]) + 1 == rows.size:
+        pick = slice(int(rows[0]), int(rows[-1]) + 1)
+    return RunData(
+        run=run, angle_deg=table.angle_deg[pick], code=table.code[pick],
+        phase_deg=0.0 if table.phase_deg is None else table.phase_deg[pick],
+        t_s=None if table.t_s is None else table.t_s[pick],
+        code_std=None if table.code_std is None else table.code_std[pick],
+        mounting=table.mounting.at(rows))
+
+
 def analyze_table(table: SweepTable, opts: FitOptions) -> dict[str, AxisAnalysis]:
     out: dict[str, AxisAnalysis] = {}
-    has_t = "t_s" in table.columns
-    has_std = "code_std" in table.columns
+    if opts.drift and table.t_s is None:
+        raise InputError(f"{table.source}: --drift needs a t_s column")
     for axis in table.axes():
-        runs = []
-        for run, rows in table.runs(axis).items():
-            if opts.drift and not has_t:
-                raise InputError(f"{table.source}: --drift needs a t_s column")
-            runs.append(RunData(
-                run=run, angle_deg=[r.angle_deg for r in rows], code=[r.code for r in rows],
-                phase_deg=[r.phase_deg for r in rows],
-                t_s=[r.t_s for r in rows] if has_t else None,  # type: ignore[misc]
-                code_std=[r.code_std for r in rows] if has_std else None,  # type: ignore[misc]
-                mounting=[r.mounting for r in rows]))
+        runs = [_run_data(table, run, rows) for run, rows in table.runs(axis).items()]
         try:
             # a valid sweep never overflows; numbers a float cannot carry through the fit
             # (huge codes, weights from a tiny code_std) are bad input: one line, not a flood

@@ -304,8 +304,13 @@ def make_sweep(
         if len(labels) != n:
             raise InputError(f"mounting: expected {n} labels, got {len(labels)}")
     table = {name: resolve_mounting(name, mountings) for name in dict.fromkeys(labels)}
-    gsign = np.array([table[m].gravity_sign for m in labels], dtype=np.float64)
-    psigns = np.array([table[m].phase_signs for m in labels], dtype=np.float64).reshape(n, 3)
+    if len(table) == 1:  # one mounting, as in most sweeps: no lookup per row
+        (only,) = table.values()
+        gsign = np.full(n, float(only.gravity_sign))
+        psigns = np.tile(np.array(only.phase_signs, dtype=np.float64), (n, 1))
+    else:
+        gsign = np.array([table[m].gravity_sign for m in labels], dtype=np.float64)
+        psigns = np.array([table[m].phase_signs for m in labels], dtype=np.float64).reshape(n, 3)
     return Sweep(angle, codes, phase, t, std, labels, gsign, psigns)
 
 
