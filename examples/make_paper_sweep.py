@@ -32,7 +32,7 @@ def main() -> None:
         w = csv.writer(fh)
         w.writerow(["axis", "run", "angle_deg", "phase_deg", "t_s", "code", "code_std", "n"])
         for axis, (phase, bias, scale_err, mis) in TRUTH.items():
-            for run in range(4):
+            for run in range(1, 5):
                 ideal = predict_codes(angles, bias_mps2=bias,
                                       scale_mps2_per_code=k0 * (1 + scale_err),
                                       misalignment_deg=mis, phase_deg=phase, g_mps2=G_MPS2)

@@ -24,8 +24,8 @@ INTS = frozenset({"run", "n"})
 LABELS = frozenset({"mounting", "axis"})
 #: Longest field accepted; a longer cell is corrupt input, not a sweep.
 MAX_TEXT = 64
-#: The run of a file without a run column.
-DEFAULT_RUN = 0
+#: Runs are numbered from 1 throughout the project: a file without a run column is run 1.
+DEFAULT_RUN = 1
 DEFAULT_LABEL = {"mounting": "A", "axis": "X"}
 _INT_MIN, _INT_MAX = -(2**31), 2**31 - 1
 

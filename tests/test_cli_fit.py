@@ -55,6 +55,33 @@ def test_table_output_and_methods(capsys: pytest.CaptureFixture[str]) -> None:
         assert "pooled" in out and f"method {method}" in out
 
 
+def _printed_runs(out: str, axis: str) -> list[str]:
+    """The run column of the table output for one axis, per-run rows only."""
+    return [cols[1] for cols in (line.split() for line in out.splitlines())
+            if len(cols) > 2 and cols[0] == axis and cols[1].lstrip("-").isdigit()]
+
+
+def test_runs_are_the_files_labels_and_default_to_1(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run(capsys, "fit", str(EXAMPLE), "--k0", "0.0014964")
+    assert code == 0
+    assert _printed_runs(out, "X") == ["1", "2", "3", "4"]  # the example numbers runs 1…4
+    # labels are printed as the file has them, in ascending order, not renumbered
+    a = np.linspace(0, 90, 10)
+    c = predict_codes(a, bias_mps2=0.1, scale_mps2_per_code=0.0015, misalignment_deg=0.3)
+    rows = [f"{run},{x},{y}" for run in (7, 3) for x, y in zip(a, c, strict=True)]
+    code, out, _ = _run(capsys, "fit", _write(tmp_path, "run,angle_deg,code\n"
+                                              + "\n".join(rows) + "\n"), "--k0", "0.0015",
+                        "--json")
+    assert code == 0
+    assert [r["run"] for r in json.loads(out)["axes"]["X"]["runs"]] == [3, 7]
+    # without a run column the whole file is run 1
+    code, out, _ = _run(capsys, "fit", _write(tmp_path, "angle_deg,code\n" + _good_rows()),
+                        "--k0", "0.0015", "--json")
+    assert code == 0
+    assert [r["run"] for r in json.loads(out)["axes"]["X"]["runs"]] == [1]
+
+
 def _write(tmp_path: Path, text: str) -> str:
     p = tmp_path / "s.csv"
     p.write_text(text)
@@ -119,7 +146,8 @@ def test_reversal_runs_are_fitted_jointly(tmp_path: Path,
     a = np.arange(0.0, 91.0, 3.0)
     lines = ["run,mounting,angle_deg,code"]
     e0, e1, e2 = 0.05, 0.4, -0.25
-    for run, (m, sg, ph) in enumerate([("A", 1, e0 + e1 + e2), ("B", -1, e0 - e1 - e2)]):
+    for run, (m, sg, ph) in enumerate([("A", 1, e0 + e1 + e2), ("B", -1, e0 - e1 - e2)],
+                                      start=1):
         c = predict_codes(a, bias_mps2=0.1, scale_mps2_per_code=0.0015, misalignment_deg=ph,
                           gravity_sign=sg)
         lines += [f"{run},{m},{x},{y}" for x, y in zip(a, c, strict=True)]

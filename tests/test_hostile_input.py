@@ -224,7 +224,7 @@ def test_fit_errors_that_name_no_line_name_the_file(scratch: Path,
     (b'angle_deg,code\n0,1\n1,"2\n2,3\n3,4\n', "line 3: unexpected end of data"),  # was line 5
     (b"angle_deg,code\n0,1\r\n1,2\x00\n", "line 3: contains a NUL byte"),
     (b"\xef\xbb\xbfangle_deg,code\r\n0,1\r\n1,\xff\r\n", "line 3: not UTF-8 text (byte 0xff)"),
-    (b"angle_deg,code\n0,1\n0,2\n0,3\n", "run 0: design has 1 distinct angle"),  # named no file
+    (b"angle_deg,code\n0,1\n0,2\n0,3\n", "run 1: design has 1 distinct angle"),  # named no file
     (b"angle_deg,code,code_std\n0,1,1e-200\n30,2,1\n60,3,1\n90,1,1\n", "cannot be fitted"),
     (b"angle_deg,code\n0,1e200\n30,2e200\n60,3e200\n90,1e200\n", "cannot be fitted"),
     (b"angle_deg,code\n0,1e150\n30,2e150\n60,3e150\n90,1e150\n", "cannot be fitted"),
