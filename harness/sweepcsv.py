@@ -28,7 +28,7 @@ from harness.sweeptable import (
     is_blank,
 )
 
-__all__ = ["OPTIONAL", "REQUIRED", "SweepTable", "parse_sweep", "read_sweep"]
+__all__ = ["OPTIONAL", "REQUIRED", "SweepTable", "parse_sweep", "read_sweep", "read_sweep_strict"]
 
 
 def parse_sweep(text: str, source: str = "<sweep>") -> SweepTable:
@@ -75,17 +75,27 @@ def _line_of(text: str, index: int) -> int:
 
 
 def read_sweep(path: Path) -> SweepTable:
-    """Read a sweep CSV file (UTF-8, optional BOM)."""
-    source = str(path)
+    """Read a sweep CSV file (UTF-8, optional BOM): vectorised when it is plain, else with the
+    csv module (:func:`read_sweep_strict`); the same table or the same error either way."""
     try:
-        plain = read_plain(path, source)
-        if plain is not None:
-            return plain
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
+        table = read_plain(path, str(path))
     except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.__class__.__name__}: {exc})") from None
+        raise _unreadable(path, exc) from None
+    return table if table is not None else read_sweep_strict(path)
+
+
+def _unreadable(path: Path, exc: OSError) -> InputError:
+    if isinstance(exc, FileNotFoundError):
+        return InputError(f"{path}: no such file")
+    return InputError(f"{path}: cannot read ({exc.__class__.__name__}: {exc})")
+
+
+def read_sweep_strict(path: Path) -> SweepTable:
+    """Read a sweep CSV file (UTF-8, optional BOM) with the csv module."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise _unreadable(path, exc) from None
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:  # exc.object: the bytes after a BOM
@@ -96,4 +106,4 @@ def read_sweep(path: Path) -> SweepTable:
     if nul >= 0:
         raise InputError(f"{path}: line {_line_of(text, nul)}: contains a NUL byte, expected "
                          "CSV text")
-    return parse_sweep(text, source)
+    return parse_sweep(text, str(path))

@@ -74,13 +74,14 @@ class _NotPlain(Exception):
 class _Blocks:
     """A binary file as chunks of whole lines (the last chunk may lack its newline)."""
 
-    def __init__(self, fh: BinaryIO) -> None:
+    def __init__(self, fh: BinaryIO, block_bytes: int) -> None:
         self._fh = fh
+        self._block_bytes = block_bytes
         self._carry = b""
 
     def __iter__(self) -> Iterator[bytes]:
         while True:
-            block = self._fh.read(BLOCK_BYTES)
+            block = self._fh.read(self._block_bytes)
             if not block:
                 if self._carry:
                     chunk, self._carry = self._carry, b""
@@ -99,7 +100,7 @@ class _Blocks:
         so far the file's first (the csv-module reader reports those two problems first)."""
         decoder = codecs.getincrementaldecoder("utf-8")()
         try:
-            for block in (self._carry, *iter(lambda: self._fh.read(BLOCK_BYTES), b"")):
+            for block in (self._carry, *iter(lambda: self._fh.read(self._block_bytes), b"")):
                 if b"\x00" in block:
                     return False
                 decoder.decode(block)
@@ -109,13 +110,15 @@ class _Blocks:
         return True
 
 
-def read_plain(path: Path, source: str) -> SweepTable | None:
+def read_plain(path: Path, source: str, *, block_bytes: int = BLOCK_BYTES
+               ) -> SweepTable | None:
     """The table of a plain sweep file, or None when the file is not plain. Raises InputError
-    exactly as :func:`harness.sweepcsv.parse_sweep` would for the same file."""
+    exactly as :func:`harness.sweepcsv.read_sweep_strict` would for the same file. The file is
+    read ``block_bytes`` at a time."""
     with path.open("rb") as fh:
         if fh.read(len(_BOM)) != _BOM:
             fh.seek(0)
-        blocks = _Blocks(fh)
+        blocks = _Blocks(fh, block_bytes)
         try:
             return _read(blocks, source, os.fstat(fh.fileno()).st_size)
         except _NotPlain:
