@@ -199,7 +199,7 @@ def _read_lines(chunk: bytes, lines_before: int, builder: TableBuilder) -> int:
         if name in LABELS:
             values[name], refused = _labels(c, start[j], end[j], name, builder)
             bad |= refused
-    layout = _layout(c, header, start, end, commas.size + newlines.size)
+    layout = _layout(c, header, start, end, newlines.size)
     for j, name in enumerate(header):
         if name not in LABELS:
             values[name], refused = _numbers(c, start[j], end[j], name,
@@ -250,43 +250,48 @@ Layout = tuple[Index, Mask, Mask]
 
 
 def _layout(c: _Chunk, header: tuple[str, ...], start: list[Index], end: list[Index],
-            separators: int) -> dict[int, Layout] | None:
+            newlines: int) -> dict[int, Layout] | None:
     """The layout of every number cell (by column index) when each is made of digits, at most
     one dot (floats only) and a leading sign; None when any is not, or may not be.
 
-    The whole chunk is checked at once, by counting: outside the label cells each byte is a
-    digit, a dot, a sign, one of the ``separators`` (commas and newlines), a \\r or padding;
-    there are as many dots as cells in which one was found, and as many signs as cells that
-    start with one. So no cell has another character, a second dot or a sign elsewhere."""
+    The whole chunk is checked at once, by counting: outside the label cells every byte is a
+    digit, a dot, a sign, a comma, one of the ``newlines``, a \\r or padding; there are as
+    many dots as cells in which one was found, and as many signs as cells that start with one.
+    So no cell has another character, a second dot or a sign elsewhere."""
     work = c.b.copy()
     for j, name in enumerate(header):  # label cells may hold anything: make them digits
         if name in LABELS:
             s, length = start[j], end[j] - start[j]
             for k in range(int(length.max(initial=0))):
                 work[s[length > k] + k] = _ZERO
-    dots = np.flatnonzero(work == _DOT)
-    signs = int(np.count_nonzero((work == _PLUS) | (work == _MINUS)))
-    digits = int(np.count_nonzero((work - np.uint8(_ZERO)) < 10))
-    if digits + dots.size + signs + separators + c.data.count(b"\r") + 2 * PAD != work.size:
+
+    def count(mask: Mask) -> int:
+        return int(np.count_nonzero(mask))
+
+    # allowed: 43…57 (+ , - . / and the digits) but for /, and below 43 only \n, \r and 0
+    if (count(work > ord("9")) or count(work == ord("/"))
+            or count(work < _PLUS) != newlines + c.data.count(b"\r") + 2 * PAD):
         return None
+    dots = count(work == _DOT)
+    signs = count(work == _PLUS) + count(work == _MINUS)
     out: dict[int, Layout] = {}
     for j, name in enumerate(header):
         if name in LABELS:
             continue
         first = c.b[start[j]]
         signed = (first == _PLUS) | (first == _MINUS)
-        signs -= int(np.count_nonzero(signed))
-        dot, has_dot = (_dots(c, dots, start[j], end[j]) if name in FLOATS
+        signs -= count(signed)
+        dot, has_dot = (_dots(c, work, start[j], end[j]) if name in FLOATS
                         else (end[j], np.zeros(start[j].size, dtype=bool)))
+        dots -= count(has_dot)
         out[j] = (dot, has_dot, signed)
-    found = sum(int(np.count_nonzero(has_dot)) for _, has_dot, _ in out.values())
-    return out if signs == 0 and found == dots.size else None
+    return out if signs == 0 and dots == 0 else None
 
 
-def _dots(c: _Chunk, dots: Index, start: Index, end: Index) -> tuple[Index, Mask]:
+def _dots(c: _Chunk, work: Bytes, start: Index, end: Index) -> tuple[Index, Mask]:
     """Each cell's first dot (its end when it has none) and whether it has one."""
-    if not start.size or not dots.size:
-        return end, np.zeros(start.size, dtype=bool)
+    if not start.size:
+        return end, np.zeros(0, dtype=bool)
     # a column usually keeps its number of decimals: try the first cell's on every cell
     text = c.text(int(start[0]), int(end[0]))
     decimals = len(text) - text.index(".") if "." in text else 0
@@ -294,9 +299,10 @@ def _dots(c: _Chunk, dots: Index, start: Index, end: Index) -> tuple[Index, Mask
     has_dot = (at >= start) & (c.b[at] == _DOT)
     dot = np.where(has_dot, at, end)
     rest = np.flatnonzero(~has_dot)
-    if rest.size:
+    if rest.size:  # the others: the first dot at or after the cell's start, if inside it
+        dots = np.flatnonzero(work == _DOT)
         i = np.searchsorted(dots, start[rest])
-        candidate = dots[np.minimum(i, dots.size - 1)]
+        candidate = dots[np.minimum(i, max(dots.size - 1, 0))] if dots.size else end[rest]
         inside = (i < dots.size) & (candidate < end[rest])
         dot[rest[inside]] = candidate[inside]
         has_dot[rest[inside]] = True
