@@ -7,7 +7,8 @@ Usage, from the repository root::
 Runs, each in this process and in this order: ``bench_efficiency`` (estimator efficiency
 against the Cramér–Rao bound), ``bench_station`` (station time against the physical minimum),
 ``bench_accept`` (wall time of ``harness accept --sim`` with 1 and 8 units), ``bench_batch``
-(fit throughput) and ``bench_planner`` (planned design against the paper's), then — full mode
+(fit throughput), ``bench_planner`` (planned design against the paper's) and ``bench_csv``
+(``harness fit`` on a 1.5 M-row sweep CSV: rows/s and memory), then — full mode
 only — the test suite (``python -m pytest --sim -q -p no:cacheprovider`` in a subprocess, in
 the environment this command was started with). Each benchmark module is imported when its
 turn comes; one that is missing, fails or returns a result without its headline keys is
@@ -24,7 +25,8 @@ does when run alone (its module is imported before anything imports numpy).
 Writes ``--out`` (JSON; default ``benchmarks/results.json``) and the same name with ``.md``
 (the benchmarks' Markdown tables), and prints the Markdown. The JSON holds at least:
 ``efficiency`` → design → parameter → achieved/CRB, ``station_time`` → ``overhead_ratio``,
-``plate8_over_plate1``, ``planner`` → ``speedup_vs_paper``; the full result of each benchmark
+``plate8_over_plate1``, ``planner`` → ``speedup_vs_paper``, ``sweep_csv`` →
+``parse_rows_per_s``, ``memory_over_file``; the full result of each benchmark
 under ``bench_<name>``; ``status`` (per benchmark: ok, error, duration); ``wall_times``;
 ``reference``; ``machine``; ``durations``.
 """
@@ -64,6 +66,7 @@ BENCHMARKS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("accept", "benchmarks.bench_accept", ("wall_s_1", "wall_s_8")),
     ("batch", "benchmarks.bench_batch", ("sweeps_per_s", "variants")),
     ("planner", "benchmarks.bench_planner", ("speedup_vs_paper",)),
+    ("csv", "benchmarks.bench_csv", ("parse_rows_per_s", "memory_over_file")),
 )
 TEST_COMMAND: tuple[str, ...] = ("-m", "pytest", "--sim", "-q", "-p", "no:cacheprovider")
 REFERENCE_ITERATIONS = 20_000
@@ -175,6 +178,10 @@ def wall_times(outcomes: dict[str, Outcome], tests: dict[str, Any], ref_s: float
     station = outcomes["station"].result if outcomes["station"].ok else None
     if station is not None:
         raw["station.acquisitions"] = sum(float(r["wall_s"]) for r in station["rows"])
+    sweep_csv = outcomes["csv"].result if outcomes["csv"].ok else None
+    if sweep_csv is not None:
+        raw["csv.parse_s"] = float(sweep_csv["parse_s"])
+        raw["csv.fit_wall_s"] = float(sweep_csv["fit_wall_s"])
     if not tests.get("skipped"):
         raw["test_suite"] = float(tests["wall_s"])
     return {k: {"s": v, "ref": _ratio(v, ref_s)} for k, v in raw.items()}
@@ -190,6 +197,7 @@ def summary(outcomes: dict[str, Outcome]) -> dict[str, Any]:
     eff = _headline(outcomes, "efficiency")
     station = _headline(outcomes, "station")
     planner = _headline(outcomes, "planner")
+    sweep_csv = _headline(outcomes, "csv")
     station_keys = ("overhead_ratio", "overhead_ratio_worst", "plate8_over_plate1",
                     "continuous_over_single_shot", "target_overhead_ratio", "meets_overhead")
     return {
@@ -200,6 +208,10 @@ def summary(outcomes: dict[str, Outcome]) -> dict[str, Any]:
                                                  "predicted_speedup_vs_paper",
                                                  "all_confirmed")}
                     if planner is not None else None),
+        "sweep_csv": ({k: sweep_csv.get(k) for k in ("parse_rows_per_s", "memory_over_file",
+                                                     "fit_rows_per_s", "fit_memory_over_file",
+                                                     "meets_rows_per_s", "meets_memory")}
+                      if sweep_csv is not None else None),
     }
 
 
@@ -258,7 +270,8 @@ TITLES = {"efficiency": "Estimator efficiency (bench_efficiency)",
           "station": "Station time (bench_station)",
           "accept": "Acceptance wall time (bench_accept)",
           "batch": "Batch fit throughput (bench_batch)",
-          "planner": "Planner (bench_planner)"}
+          "planner": "Planner (bench_planner)",
+          "csv": "Sweep CSV reading (bench_csv)"}
 OWN_MARKDOWN: dict[str, Callable[[dict[str, Any], float], str]] = {
     "accept": _accept_markdown, "batch": _batch_markdown}
 

@@ -38,7 +38,7 @@ from harness.sweeptable import (
     is_blank,
 )
 
-BLOCK_BYTES = 1 << 20
+BLOCK_BYTES = 1 << 18
 _BOM = b"\xef\xbb\xbf"
 _NL, _CR, _COMMA, _DOT, _PLUS, _MINUS, _ZERO = (ord(c) for c in "\n\r,.+-0")
 #: Integer cells with more characters are converted one by one (their range is checked there).
