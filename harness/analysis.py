@@ -62,7 +62,7 @@ class AxisAnalysis:
         return None if any(p is None for p in points) else max(p for p in points if p)
 
     def to_dict(self, *, traces: bool = False) -> dict[str, Any]:
-        """DESIGN.md names; ``traces`` adds each run's convergence trace and its residuals
+        """docs/design.md names; ``traces`` adds each run's convergence trace and its residuals
         (m/s², in row order) for reports."""
         runs = []
         for run, f, c in zip(self.runs, self.fits, self.convergence, strict=True):

@@ -1,7 +1,7 @@
 """Vectorized exact fits of many sweeps at once (the batch form of ``fit(method="exact")``).
 
 Each sweep is one axis, one mounting, fitted with the exact linear reparametrisation of
-DESIGN.md decision 1: least squares on [sin θ, cos θ, 1] with θ = α + φ, then k = g/√(A²+B²),
+docs/design.md decision 1: least squares on [sin θ, cos θ, 1] with θ = α + φ, then k = g/√(A²+B²),
 Δα = atan2(B, A), δa = C·k, and the covariance of (δa, k, Δα) propagated through the analytic
 Jacobian of that map and scaled by the residual variance. The numbers agree with
 :func:`harness.fit.fit` to rounding (relative differences of order ε·κ², κ the design's condition
@@ -115,7 +115,7 @@ class BatchFitResult:
         return self.shape[0]
 
     def item(self, index: int | Sequence[int] = ()) -> dict[str, float]:
-        """The DESIGN.md-named numbers of one sweep, like :meth:`FitResult.parameters`.
+        """The docs/design.md-named numbers of one sweep, like :meth:`FitResult.parameters`.
 
         ``index`` selects one sweep: an int for a one-dimensional batch, a tuple of ints
         otherwise (``()`` for a single-sweep result). ``n`` is returned as an int.

@@ -1,5 +1,5 @@
-"""The ``harness`` command line: one sub-command module per job, errors as one line, exit codes
-per DESIGN.md (0 success/all PASS, 1 a FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage)."""
+"""The harness command line: one sub-command module per job, errors as one line, exit codes per
+docs/design.md (0 success/all PASS, 1 a FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,11 @@ from collections.abc import Sequence
 
 from harness import __version__
 from harness.errors import HarnessError
+
+_DESCRIPTION = ("Passport MEMS accelerometer units on a tilt table. Exit codes: 0 success (all "
+                "PASS), 1 a FAIL or a seal that does not hold, 2 ERROR, INCOMPLETE or a usage "
+                "error. Start with 'harness accept --sim'; 'harness COMMAND --help' for each "
+                "command.")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -30,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         cli_station,
     )
 
-    parser = _Parser(prog="harness", description=__doc__)
+    parser = _Parser(prog="harness", description=_DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in (cli_accept, cli_fit, cli_layout, cli_plan, cli_scan, cli_simulate,

@@ -60,19 +60,30 @@ def register(sub: Any) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="pytest's per-test output")
     p.set_defaults(func=run_accept)
 
-    v = sub.add_parser("verify", help="check the seals of passports")
-    v.add_argument("passports", nargs="+", type=Path)
+    v = sub.add_parser("verify", help="check the seals of passports",
+                       description="Check each passport's seal (and HMAC with the station "
+                                   "key) and its schema. Exit 0 all hold, 1 any altered, 2 any "
+                                   "unreadable.")
+    v.add_argument("passports", nargs="+", type=Path, metavar="PASSPORT",
+                   help="a <unit>.passport.json")
     v.add_argument("--key-file", type=Path, help="station HMAC key (else HARNESS_STATION_KEY)")
     v.set_defaults(func=run_verify)
 
-    r = sub.add_parser("replay", help="recompute a passport from its journal alone")
-    r.add_argument("journal", type=Path)
+    r = sub.add_parser("replay", help="recompute a passport from its journal alone",
+                       description="Verify a journal's hash chain and recompute its passport "
+                                   "from the journal alone: the same numbers as the "
+                                   "acceptance. Prints it, or writes it sealed with -o.")
+    r.add_argument("journal", type=Path, metavar="JOURNAL", help="a <unit>.journal.jsonl")
     r.add_argument("-o", "--output", type=Path, help="write the (sealed) passport here")
     r.add_argument("--key-file", type=Path, help="station HMAC key (else HARNESS_STATION_KEY)")
     r.set_defaults(func=run_replay)
 
-    h = sub.add_parser("report", help="HTML report of a passport, or a lot summary of several")
-    h.add_argument("passports", nargs="+", type=Path)
+    h = sub.add_parser("report", help="HTML report of a passport, or a lot summary of several",
+                       description="Render a unit page from one passport, or a lot summary "
+                                   "from several. A passport whose seal does not hold gets a "
+                                   "banner and exit 1.")
+    h.add_argument("passports", nargs="+", type=Path, metavar="PASSPORT",
+                   help="one passport: a unit page; several: the lot page")
     h.add_argument("-o", "--output", type=Path, required=True, help="HTML file to write")
     h.set_defaults(func=run_report)
 

@@ -75,7 +75,9 @@ def register(sub: Any) -> None:
     _add_common(op)
     op.set_defaults(func=run_optimize)
 
-    ls = lsub.add_parser("list", help="print the named layouts")
+    ls = lsub.add_parser("list", help="print the named layouts",
+                         description="Print the named layouts (for --named and --against) "
+                                     "with their axes in degrees.")
     ls.add_argument("--json", action="store_true", help="print one JSON object")
     ls.set_defaults(func=run_list)
 

@@ -72,7 +72,8 @@ def register(sub: Any) -> None:
                    help="data rates to consider (default 8,16,32,128)")
     p.add_argument("--sim-units", type=int, default=2, metavar="N",
                    help="units on the simulated plate with --sim (default 2)")
-    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+    p.add_argument("--sim-seed", type=int, default=0, metavar="S",
+                   help="simulation seed, as harness accept --sim-seed (default 0)")
     p.add_argument("--no-simulate", action="store_true",
                    help="only predict; do not confirm by simulation")
     p.add_argument("--write-plan", metavar="FILE",
@@ -117,8 +118,8 @@ def run_plan(args: argparse.Namespace) -> int:
         from fixtures.plansim import simulate
 
         units = args.sim_units if args.sim else None
-        prop = simulate(cfg, spec, result.proposal, seed=args.seed, units=units)
-        paper = simulate(cfg, spec, result.paper, seed=args.seed, units=units)
+        prop = simulate(cfg, spec, result.proposal, seed=args.sim_seed, units=units)
+        paper = simulate(cfg, spec, result.paper, seed=args.sim_seed, units=units)
         target_u = dict(result.targets.items())
         confirmed = prop.meets(target_u) and all(v == "PASS" for v in prop.verdicts.values())
         out["simulated"] = {"proposal": prop.to_dict(), "paper": paper.to_dict(),

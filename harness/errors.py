@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 class HarnessError(Exception):
-    """Base of every error the harness reports to a user; ``exit_code`` follows DESIGN.md."""
+    """Base of every error the harness reports to a user; ``exit_code`` follows docs/design.md."""
 
     exit_code = 2
 

@@ -215,7 +215,7 @@ class FitResult:
         return self.design.condition_number
 
     def parameters(self) -> dict[str, float]:
-        """The DESIGN.md number names with their ``_u`` uncertainties and fit-quality figures."""
+        """The number names of docs/design.md with their ``_u`` uncertainties and fit quality."""
         out: dict[str, float] = {}
         for name in ("bias_mps2", "scale_mps2_per_code", "scale_error_ppm", "misalignment_deg",
                      *self.names[3:]):

@@ -1,8 +1,8 @@
 """The error model of one accelerometer axis read through an ADS1100, and nominal constants.
 
-Model (DESIGN.md): N = (g·sin(α + φ + Δα) + δa) / (k0 + dk), with N in ADC codes, α the table angle,
-φ the axis's nominal phase in the mounting, Δα the misalignment, δa the bias in m/s² and
-k = k0 + dk the scale factor in (m/s²)/code.
+Model (docs/design.md): N = (g·sin(α + φ + Δα) + δa) / (k0 + dk), with N in ADC codes, α the
+table angle, φ the axis's nominal phase in the mounting, Δα the misalignment, δa the bias in
+m/s² and k = k0 + dk the scale factor in (m/s²)/code.
 """
 
 from __future__ import annotations

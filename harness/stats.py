@@ -26,7 +26,7 @@ from harness.fit import FitResult, Sweep, exact_design
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Parameters whose convergence and repeatability are judged (DESIGN.md names).
+#: Parameters whose convergence and repeatability are judged (docs/design.md names).
 TRACKED: tuple[str, ...] = ("bias_mps2", "scale_error_ppm", "misalignment_deg")
 #: A prefix whose normal matrix is worse conditioned than this has no estimate yet.
 _PREFIX_CONDITION_LIMIT = 1.0e10
@@ -199,7 +199,7 @@ def repeatability(results: Sequence[FitResult]) -> Repeatability:
 
 
 def pooled_parameters(rep: Repeatability, results: Sequence[FitResult]) -> dict[str, float]:
-    """The pooled estimate under DESIGN.md names: residual RMS over all rows of all runs,
+    """The pooled estimate under docs/design.md names: residual RMS over all rows of all runs,
     ``n`` the rows of all runs, the condition number of the worst run."""
     out: dict[str, float] = {}
     for name in ("bias_mps2", "scale_mps2_per_code", "scale_error_ppm", "misalignment_deg"):

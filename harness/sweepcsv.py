@@ -1,4 +1,4 @@
-"""Reading the ``harness fit`` sweep CSV (DESIGN.md contract) into a :class:`SweepTable`.
+"""Reading the ``harness fit`` sweep CSV (docs/design.md contract) into a :class:`SweepTable`.
 
 Plain files (ASCII, no quotes, lines ended by ``\\n`` or ``\\r\\n``) are read by the vectorised
 reader of :mod:`harness.sweepfast`; any other file by the csv module here. Both give the same

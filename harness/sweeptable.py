@@ -1,4 +1,4 @@
-"""The ``harness fit`` sweep CSV contract (DESIGN.md): its columns, the checks of a header and
+"""The ``harness fit`` sweep CSV contract (docs/design.md): its columns, the checks of a header and
 of one row's cells, and the table of a whole file held as column arrays.
 
 Both readers (:mod:`harness.sweepcsv`, the csv module's, and :mod:`harness.sweepfast`, the
