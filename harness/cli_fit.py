@@ -7,12 +7,11 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from harness.analysis import AxisAnalysis, FitOptions, RunData, analyze_axis
 from harness.errors import DesignError, InputError
 from harness.fit import LOSSES, METHODS
 from harness.model import (
@@ -21,6 +20,9 @@ from harness.model import (
     normal_gravity_mps2,
 )
 from harness.sweepcsv import SweepTable, read_sweep
+
+if TYPE_CHECKING:  # the estimators load scipy: only when a fit runs, not for every command
+    from harness.analysis import AxisAnalysis, FitOptions, RunData
 
 
 def register(sub: Any) -> None:
@@ -76,6 +78,8 @@ def nominal_k0(args: argparse.Namespace) -> float:
 def _run_data(table: SweepTable, run: int, rows: npt.NDArray[np.intp]) -> RunData:
     """One run's columns, picked out of the table by row index (views, not copies, when the
     run's rows are consecutive in the file, as they usually are)."""
+    from harness.analysis import RunData
+
     pick: slice | npt.NDArray[np.intp] = rows
     if rows.size and int(rows[-1]) - int(rows[0]) + 1 == rows.size:
         pick = slice(int(rows[0]), int(rows[-1]) + 1)
@@ -88,6 +92,8 @@ def _run_data(table: SweepTable, run: int, rows: npt.NDArray[np.intp]) -> RunDat
 
 
 def analyze_table(table: SweepTable, opts: FitOptions) -> dict[str, AxisAnalysis]:
+    from harness.analysis import analyze_axis
+
     out: dict[str, AxisAnalysis] = {}
     if opts.drift and table.t_s is None:
         raise InputError(f"{table.source}: --drift needs a t_s column")
@@ -110,6 +116,8 @@ def analyze_table(table: SweepTable, opts: FitOptions) -> dict[str, AxisAnalysis
 def run(args: argparse.Namespace) -> int:
     if args.method not in METHODS:
         raise InputError(f"--method {args.method!r}: expected one of {', '.join(METHODS)}")
+    from harness.analysis import FitOptions
+
     g = local_g(args)
     k0 = nominal_k0(args)
     opts = FitOptions(k0_mps2_per_code=k0, g_mps2=g, method=args.method, k2=args.k2,

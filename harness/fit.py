@@ -25,7 +25,6 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import least_squares
 
 from harness.errors import DesignError, IdentifiabilityError, InputError
 from harness.model import STANDARD_GRAVITY_MPS2, _check_g
@@ -671,6 +670,9 @@ def _run_least_squares(
                            - sweep.code) * sw, dtype=np.float64)
 
     x_scale = np.abs(p0) + np.where(np.arange(p0.size) == 1, abs(p0[1]) * 1e-3, 1e-6)
+    # imported here: scipy.optimize costs a third of a second, and only this method needs it
+    from scipy.optimize import least_squares
+
     res = least_squares(residuals, p0, method="trf", loss=loss, f_scale=f_scale,
                         x_scale=x_scale, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
     jac = np.asarray(res.jac, dtype=np.float64)

@@ -42,7 +42,6 @@ from typing import Any, Literal, cast
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import minimize
 
 from harness.errors import InputError
 
@@ -763,6 +762,10 @@ def _local(problem: _Problem, x0: FloatArray) -> tuple[FloatArray, int]:
     (min τ s.t. τ ≥ ‖M·sₖ‖² for every pattern) by SLSQP, which also takes the condition limit as
     the smooth inequality C²·λ_min(AᵀA) − λ_max(AᵀA) ≥ 0. Gradients are analytic.
     """
+    # here, not at the top: scipy.optimize costs a third of a second that `harness --help` and
+    # `layout evaluate` need not pay
+    from scipy.optimize import minimize
+
     n = x0.size
     count = [0]
 

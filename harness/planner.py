@@ -44,8 +44,9 @@ from functools import cache
 from typing import Any
 
 import numpy as np
-from scipy import integrate, stats
 
+# scipy is imported by the functions that use it: it costs a third of a second, which
+# `harness --help` and every usage error would otherwise pay
 from harness.chainnoise import position_mean_sigma_codes
 from harness.config import PlanConfig, ProductSpec, StationConfig, TableConfig
 from harness.errors import HarnessError, InputError
@@ -209,6 +210,8 @@ class PlanResult:
 
 def birge_quantile(runs: int, q: float) -> float:
     """Quantile ``q`` of the pooling's inflation ``max(1, √(χ²_{R−1}/(R−1)))`` over R runs."""
+    from scipy import stats
+
     if runs < 2:
         return 1.0
     dof = runs - 1
@@ -217,6 +220,8 @@ def birge_quantile(runs: int, q: float) -> float:
 
 def birge_mean(runs: int) -> float:
     """Expected inflation ``E[max(1, √(χ²_{R−1}/(R−1)))]`` over R runs."""
+    from scipy import integrate, stats
+
     if runs < 2:
         return 1.0
     dof = runs - 1
@@ -309,6 +314,8 @@ def convergence_false_reject(angles_deg: tuple[float, ...], chains: Sequence[_Ch
     estimate by a Gaussian of variance CRB_n² − CRB_N² (nested least squares), and the check
     fails when that exceeds ``tolerance_u`` final uncertainties, for any number, run or axis.
     Noise-free of the noise level: both sides scale with it."""
+    from scipy import stats
+
     n_all = len(angles_deg)
     limit = spec.convergence_limit(n_all)
     tol = spec.convergence_tolerance_u
@@ -350,6 +357,8 @@ def predict_u(design: Design, chains: Sequence[_Chain], runs: int, g_mps2: float
 @cache
 def _range_quantile(runs: int, p: float) -> float:
     """Quantile ``1 − p`` of the range of ``runs`` standard normal values."""
+    from scipy import stats
+
     return float(stats.studentized_range.ppf(1.0 - p, runs, 1e5))
 
 
@@ -357,6 +366,8 @@ def _range_quantile(runs: int, p: float) -> float:
 def _rms_quantile(n: int, dof: int, p: float) -> float:
     """Quantile ``1 − p`` of √(χ²_dof / n): the RMS of n residuals with dof degrees of
     freedom, in units of the noise σ."""
+    from scipy import stats
+
     return math.sqrt(float(stats.chi2.ppf(1.0 - p, dof)) / n)
 
 
