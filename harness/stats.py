@@ -73,9 +73,12 @@ def prefix_estimates(sweep: Sweep, *, k0_mps2_per_code: float, g_mps2: float
     w = sweep.weights()
     xtx = np.cumsum(x[:, :, None] * x[:, None, :] * w[:, None, None], axis=0)
     xty = np.cumsum(x * (w * sweep.code)[:, None], axis=0)
+    # XᵀWX is symmetric positive semi-definite: its condition number is λmax/λmin, and the
+    # eigenvalues of a 3×3 batch cost a fraction of the SVD that np.linalg.cond would run
     with np.errstate(all="ignore"):
-        cond = np.linalg.cond(xtx)
-    ok = np.isfinite(cond) & (cond < _PREFIX_CONDITION_LIMIT)
+        lam = np.linalg.eigvalsh(xtx)
+        cond = lam[:, -1] / lam[:, 0]
+    ok = np.isfinite(cond) & (cond > 0) & (cond < _PREFIX_CONDITION_LIMIT)
     beta = np.full((sweep.n, 3), np.nan)
     if np.any(ok):
         beta[ok] = np.linalg.solve(xtx[ok], xty[ok][..., None])[..., 0]
