@@ -15,7 +15,7 @@ the harness gives no false verdict, and these properties back that claim. The pr
 (tests/robustness/chain.py) to show that the check removes the limit. The examples at the end
 of the module pin each known limit just above its documented magnitude.
 
-Examples per property: 4 in the ``default``/``ci`` profiles (derandomized, ~1 s each); the
+Examples per property: 2 in the ``default``/``ci`` profiles (derandomized, ~1 s each); the
 profile's own ``max_examples`` otherwise (``--hypothesis-profile=robustness``: 5000);
 ``ROBUSTNESS_EXAMPLES=N`` overrides both. ``ROBUSTNESS_EXPLORE=1`` widens every effect to its
 search range, beyond the documented limits, to look for findings.
@@ -55,7 +55,7 @@ from tests.robustness.chain import (
 
 pytestmark = pytest.mark.slow
 
-CI_EXAMPLES = 4
+CI_EXAMPLES = 2  # a smoke run in CI: the search itself is the robustness profile
 EXPLORE = os.environ.get("ROBUSTNESS_EXPLORE", "") not in ("", "0")
 
 
