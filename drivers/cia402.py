@@ -33,7 +33,10 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import queue
+import struct
 import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -43,6 +46,8 @@ import can
 import canopen
 from canopen import SdoAbortedError, SdoCommunicationError
 from canopen.objectdictionary import ObjectDictionary, ODVariable
+from canopen.sdo.client import SdoClient
+from canopen.sdo.constants import ABORT_TIMED_OUT, RESPONSE_ABORTED
 
 from drivers.base import Clock, Identity, Positioner, StageStatus
 from drivers.errors import DeviceError, DeviceFault, DeviceNotAnswering, ProtocolError
@@ -164,6 +169,65 @@ def load_drive_od(node_id: int, eds_path: str | os.PathLike[str] | None = None) 
         return canopen.import_od(str(path), node_id)
 
 
+class _MultiplexedSdoClient(SdoClient):  # type: ignore[misc]
+    """canopen's SDO client, except that an initiate response whose index and subindex are not
+    the request's is dropped and the wait goes on.
+
+    A response that comes after its request timed out (a slow drive, a loaded host) is
+    otherwise taken as the answer to whatever request is in flight when it lands, and canopen
+    fails that one with "Unexpected response" — or, worse, returns the old value. SDO has no
+    transaction id, but every expedited initiate request and response carries the multiplexer
+    (index, subindex): an answer to a different object is a late one. Segment transfers carry
+    no multiplexer and go through unchanged.
+    """
+
+    stale_responses = 0
+
+    def request_response(self, sdo_request: bytes | bytearray) -> bytes | bytearray:
+        if sdo_request[0] & 0xE0 not in (0x20, 0x40):  # not an initiate download or upload
+            return super().request_response(sdo_request)  # type: ignore[no-untyped-call,no-any-return]
+        multiplexer = bytes(sdo_request[1:4])
+        retries_left = self.MAX_RETRIES
+        if not self.responses.empty():
+            self.responses = queue.Queue()
+        while True:
+            self.send_request(sdo_request)  # type: ignore[no-untyped-call]
+            try:
+                return self._response_for(multiplexer)
+            except SdoCommunicationError:
+                retries_left -= 1
+                if not retries_left:
+                    self.abort(ABORT_TIMED_OUT)  # type: ignore[no-untyped-call]
+                    raise
+
+    def _response_for(self, multiplexer: bytes) -> bytes | bytearray:
+        deadline = time.monotonic() + self.RESPONSE_TIMEOUT
+        while True:
+            try:
+                response = self.responses.get(block=True,
+                                              timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                raise SdoCommunicationError("No SDO response received") from None
+            if bytes(response[1:4]) != multiplexer:
+                self.stale_responses += 1
+                continue
+            if response[0] == RESPONSE_ABORTED:
+                raise SdoAbortedError(struct.unpack_from("<L", response, 4)[0])
+            return response  # type: ignore[no-any-return]
+
+
+class _DriveNode(canopen.RemoteNode):  # type: ignore[misc]
+    """canopen's remote node, its SDO channels being :class:`_MultiplexedSdoClient`."""
+
+    def add_sdo(self, rx_cobid: int, tx_cobid: int) -> SdoClient:
+        client = _MultiplexedSdoClient(rx_cobid, tx_cobid,  # type: ignore[no-untyped-call]
+                                       self.object_dictionary)
+        self.sdo_channels.append(client)
+        if self.has_network():
+            self.network.subscribe(client.tx_cobid, client.on_response)
+        return client
+
+
 @dataclass(frozen=True)
 class Cia402Config:
     """Station configuration of one CiA 402 tilt table.
@@ -263,7 +327,7 @@ class Cia402Stage(Positioner):
             # table would then interleave their handshakes.
             raise ValueError(f"{self.device}: the network already has a node {config.node_id}")
         self._od = load_drive_od(config.node_id, eds_path)
-        self._node = canopen.RemoteNode(config.node_id, self._od)
+        self._node = _DriveNode(config.node_id, self._od)
         network.add_node(self._node)
         # Instance attributes shadow canopen's class constants: the response timeout is per
         # station, and retries are ours (counted, reads only), so canopen itself tries once.

@@ -576,3 +576,53 @@ def test_real_time_clock_path() -> None:
     finally:
         stage.close()
         sim.close()
+
+
+class _ScriptedNetwork:
+    """A network whose drive answers each SDO request with ``script(request)``, delivered
+    before the client starts to wait: a late answer to an earlier request lands first."""
+
+    def __init__(self, client: Any, script: Callable[[bytes], list[bytes]]) -> None:
+        self.client, self.script = client, script
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        for reply in self.script(bytes(data)):
+            self.client.on_response(self.client.tx_cobid, bytearray(reply), 0.0)
+
+
+def _upload_response(index: int, subindex: int, value: int) -> bytes:
+    return bytes([0x43, index & 0xFF, index >> 8, subindex]) + value.to_bytes(4, "little")
+
+
+@pytest.mark.parametrize(("late_index", "ours"), [(0x6041, 12345), (0x6064, 0x0237)])
+def test_a_late_sdo_answer_to_another_object_is_never_taken_for_the_answer(
+        late_index: int, ours: int) -> None:
+    """Position actual 0x6064 is read; the drive's late answer to an earlier read lands first
+    (a slow drive, a loaded host). When that read was of another object (statusword 0x6041),
+    canopen's own client fails the read ("returned a value for 0x6041:00 instead") — under load
+    that ended a good unit with ERROR; the driver's client drops it by its multiplexer and
+    takes the real answer. A late answer for the same object cannot be told apart (SDO has no
+    transaction id): both clients take it."""
+    from canopen import ObjectDictionary
+    from canopen.sdo.client import SdoClient
+
+    from drivers.cia402 import _MultiplexedSdoClient
+
+    def script(request: bytes) -> list[bytes]:
+        assert request[0] == 0x40 and request[1:4] == bytes([0x64, 0x60, 0])
+        return [_upload_response(late_index, 0, 0x0237), _upload_response(0x6064, 0, 12345)]
+
+    def read(client: Any) -> int:
+        client.network = _ScriptedNetwork(client, script)
+        client.RESPONSE_TIMEOUT = 1.0
+        return int.from_bytes(client.upload(0x6064, 0), "little")
+
+    mine = _MultiplexedSdoClient(0x605, 0x585, ObjectDictionary())
+    assert read(mine) == ours
+    assert mine.stale_responses == (1 if late_index != 0x6064 else 0)
+    plain = SdoClient(0x605, 0x585, ObjectDictionary())
+    if late_index != 0x6064:
+        with pytest.raises(canopen.SdoCommunicationError, match="instead"):
+            read(plain)
+    else:
+        assert read(plain) == 0x0237
