@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harness.journal import read_journal
+from harness.station.journal import read_journal
 
 SIZES = (1, 8)
 REPEATS = 3

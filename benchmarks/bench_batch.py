@@ -1,4 +1,4 @@
-"""Benchmark: exact fits per second of 91-point sweeps with :func:`harness.batch.fit_batch`.
+"""Benchmark: exact fits per second of 91-point sweeps with :func:`harness.core.batch.fit_batch`.
 
 Usage, from the repository root::
 
@@ -10,7 +10,7 @@ an ADS1100 at 8 SPS (k0 ≈ 1.5e-3 (m/s²)/code), each sweep with its own bias (
 error (σ 1 %) and misalignment (σ 0.5°) plus 1 code of white noise. The headline figure is the
 best of ``R`` timings of one ``fit_batch`` call on ``N`` sweeps sharing one angle vector; the
 per-sweep-angle and per-sweep-weight layouts are timed too. The baseline is the per-sweep
-``harness.fit.fit(method="exact")`` loop on ``M`` of the same sweeps, which also checks that
+``harness.core.fit.fit(method="exact")`` loop on ``M`` of the same sweeps, which also checks that
 both agree. The target is 100 000 sweeps per second on one core, so BLAS and OpenMP are held to
 one thread. ``--check`` exits with status 1 when the headline misses the target.
 
@@ -43,9 +43,9 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
-from harness.batch import BatchFitResult, fit_batch  # noqa: E402
-from harness.fit import fit  # noqa: E402
-from harness.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code  # noqa: E402
+from harness.core.batch import BatchFitResult, fit_batch  # noqa: E402
+from harness.core.fit import fit  # noqa: E402
+from harness.core.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -12,7 +12,7 @@ has 1.5 million rows (about 55 MB); ``--quick`` writes 300 000.
 Two child processes are measured, each with ``os.wait4`` (its own wall time and peak RSS):
 
 - the parse alone: a child that imports the project, then times
-  :func:`harness.sweepcsv.read_sweep` on the file (wall and CPU time) and reports its peak RSS
+  :func:`harness.core.sweepcsv.read_sweep` on the file (wall and CPU time) and reports its peak RSS
   less its resident memory after the imports;
 - the whole command: ``python -m harness.cli fit FILE --k0 K --json``, wall time and peak
   RSS, less the peak RSS of the same command on a 12-row file (the baseline after imports).
@@ -44,7 +44,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np
 
-from harness.model import nominal_scale_mps2_per_code, predict_codes
+from harness.core.model import nominal_scale_mps2_per_code, predict_codes
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET_ROWS_PER_S = 1_000_000
@@ -64,7 +64,7 @@ NOISE_CODE = 0.23e-3 * 9.80665 / K0  # one sample's white noise, codes
 _PARSE_CHILD = """
 import json, os, resource, sys, time
 from pathlib import Path
-from harness.sweepcsv import read_sweep
+from harness.core.sweepcsv import read_sweep
 with open("/proc/self/statm") as fh:
     before = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
 start, cpu = time.perf_counter(), time.process_time()

@@ -20,17 +20,16 @@ Designs (one run; every row is one 2 s dwell whose mean code is fitted):
 Sections (keys of :func:`run`'s dict):
 
 1. ``efficiency`` — Monte Carlo over seeded simulated units (bias σ 0.1 m/s², scale error σ 1 %,
-   misalignment σ 0.5°, its table-zero/face/sensor parts σ 0.5°/√3 each) with Gaussian noise
-   of known σ on each row's mean code (σ = the 8 SPS position-mean σ of section 2), fitted with
-   the exact method (:func:`harness.batch.fit_batch` for one mounting, :func:`harness.fit.fit`
-   for reversal data). ``efficiency[design][parameter]`` is the achieved standard deviation
-   over the Cramér–Rao bound: the sample standard deviation over units of (error / that unit's
-   CRB). The CRB is the design's ``predicted_std`` for the true σ, evaluated at the true
-   parameters (computed here from the information matrix and checked against
-   :class:`harness.fit.DesignDiagnostics` to within 1e-6, the accuracy of the reversal fit's
-   numerical Jacobian). ``efficiency_detail`` carries the Monte Carlo standard error of each
-   ratio, the mean error over its standard error, the mean reported ``_u`` over the CRB, and
-   the paper's linearised estimator (``method="paper"``).
+   misalignment σ 0.5°, its table-zero/face/sensor parts σ 0.5°/√3 each) with Gaussian noise of
+   known σ on each row's mean code (σ = the 8 SPS position-mean σ of section 2), fitted with the
+   exact method (:func:`harness.core.batch.fit_batch` for one mounting, :func:`harness.core.fit.fit`
+   for reversal data). ``efficiency[design][parameter]`` is the achieved standard deviation over the
+   Cramér–Rao bound: the sample standard deviation over units of (error / that unit's CRB). The CRB
+   is the design's ``predicted_std`` for the true σ, evaluated at the true parameters (computed here
+   from the information matrix and checked against :class:`harness.core.fit.DesignDiagnostics` to
+   within 1e-6, the accuracy of the reversal fit's numerical Jacobian). ``efficiency_detail``
+   carries the Monte Carlo standard error of each ratio, the mean error over its standard error, the
+   mean reported ``_u`` over the CRB, and the paper's linearised estimator (``method="paper"``).
 2. ``absolute`` — per ADS1100 data rate: σ per sample, σ of a 2 s position mean (lag
    correlations of the ADXL203's RC-filtered noise included, quantisation independent), and
    each design's CRB in m/s², ppm and degrees for one run and pooled over 4 runs; also the
@@ -70,14 +69,14 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
 from drivers.sim.adxl203 import Adxl203Spec, lag_correlation, sample_noise_v  # noqa: E402
-from fixtures.plugin import SIM_SPEC  # noqa: E402
-from harness.batch import fit_batch  # noqa: E402
-from harness.chainnoise import position_mean_sigma_codes, rounding_floor  # noqa: E402
-from harness.config import load_product_spec  # noqa: E402
-from harness.fit import STANDARD_MOUNTINGS, FitResult, fit  # noqa: E402
-from harness.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code  # noqa: E402
-from harness.planner import clustered_angles  # noqa: E402
-from harness.stats import TRACKED, repeatability  # noqa: E402
+from harness.core.batch import fit_batch  # noqa: E402
+from harness.core.chainnoise import position_mean_sigma_codes, rounding_floor  # noqa: E402
+from harness.core.fit import STANDARD_MOUNTINGS, FitResult, fit  # noqa: E402
+from harness.core.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code  # noqa: E402
+from harness.core.planner import clustered_angles  # noqa: E402
+from harness.core.stats import TRACKED, repeatability  # noqa: E402
+from harness.station.config import load_product_spec  # noqa: E402
+from harness.station.preflight import SIM_SPEC  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -244,7 +243,7 @@ def simulate_codes(design: Design, units: Units, *, k0_mps2_per_code: float,
     Sensed a = s·g·sin(α' + φ) + K2·a_g² + δa + D·t with s the mounting's gravity sign, a_g the
     gravity term, φ = the row's signs · parts, α' = α·(1 + table_scale) + table_zero_deg the
     angle the table really turned to, and t = t0_s + row index × TIME_PER_POSITION_S; the code
-    is a/(k0·(1 + dk/k0)). Without K2, drift and table errors this is harness.model's model.
+    is a/(k0·(1 + dk/k0)). Without K2, drift and table errors this is harness.core.model's model.
     """
     phase = units.parts_deg @ design.phase_signs.T  # (m, rows), degrees
     angle = design.angle_deg * (1.0 + table_scale) + table_zero_deg
@@ -546,7 +545,7 @@ def absolute() -> dict[str, Any]:
                   "noise_density_v_per_rthz": Adxl203Spec().noise_density_v_per_rthz,
                   "dwell_s": DWELL_S, "runs_pooled": RUNS},
         "notes": [
-            "position_mean_sigma_codes (harness.chainnoise, what the planner uses) and the "
+            "position_mean_sigma_codes (harness.core.chainnoise, what the planner uses) and the "
             "design CRBs include the rounding error that does not average: "
             "'rounding_floor_codes', its mean over the noise at a fixed input, rms over the "
             "input's fractional part; it matters when the filtered noise does not dither the "

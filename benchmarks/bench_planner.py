@@ -37,10 +37,10 @@ from typing import Any
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from fixtures.plansim import simulate
-from harness.cli_plan import sim_station_config
-from harness.config import load_product_spec
-from harness.planner import NUMBERS, Targets, plan
+from harness.cli.plan import sim_station_config
+from harness.core.planner import NUMBERS, Targets, plan
+from harness.station.config import load_product_spec
+from harness.station.plansim import simulate
 
 UNITS = 2
 SEED = 1

@@ -1,5 +1,5 @@
 """Benchmark: station time of an acceptance on the simulated station against the physical minimum
-of its plan and against the harness's prediction (:mod:`harness.stationtime`).
+of its plan and against the harness's prediction (:mod:`harness.core.stationtime`).
 
 Usage, from the repository root::
 
@@ -65,14 +65,14 @@ if __package__ in (None, ""):  # run as a script: make the repository's packages
 
 from benchmarks.nofsync import no_fsync
 from drivers.sim.station import build_sim_station
-from fixtures.plugin import SIM_SPEC
-from fixtures.station import build_station
-from harness.accept import start_record
-from harness.acquisition import run_acquisition
-from harness.canonical import canonical_bytes, sha256_hex
-from harness.config import load_product_spec, parse_station
-from harness.journal import Journal, JournalWriter, read_journal
-from harness.stationtime import StationTime, predicted, station_minimum
+from harness.core.stationtime import StationTime, predicted, station_minimum
+from harness.station.accept import start_record
+from harness.station.acquisition import run_acquisition
+from harness.station.build import build_station
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.config import load_product_spec, parse_station
+from harness.station.journal import Journal, JournalWriter, read_journal
+from harness.station.preflight import SIM_SPEC
 
 SEED = 1
 RUNS = 4

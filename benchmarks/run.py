@@ -326,7 +326,7 @@ def _jsonable(x: Any) -> Any:
 
 def machine_info() -> dict[str, Any]:
     try:
-        from harness.accept import git_revision
+        from harness.station.accept import git_revision
         revision = git_revision()
     except Exception:  # the revision is information only
         revision = ""

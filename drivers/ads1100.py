@@ -47,8 +47,8 @@ from smbus2 import i2c_msg
 from drivers.base import Channel, Clock, Identity, Samples
 from drivers.errors import DeviceError, DeviceFault, DeviceNotAnswering, ProtocolError
 from drivers.i2c import RETRY_ERRNOS, I2cBus, describe_oserror, device_name
-from harness.errors import InputError
-from harness.model import ADS1100_MIN_CODE, ADS1100_PGA
+from harness.core.errors import InputError
+from harness.core.model import ADS1100_MIN_CODE, ADS1100_PGA
 
 #: Data rates by DR1:DR0 code (Linux ti-ads1100.c ``ads1100_data_rate[]``).
 DATA_RATES_SPS: tuple[int, ...] = (128, 32, 16, 8)

@@ -19,8 +19,8 @@ from drivers.base import Clock, MonotonicClock, Positioner
 from drivers.errors import DeviceNotAnswering
 from drivers.i2c import I2cBus, describe_oserror, device_name, open_bus
 from drivers.registry import build_stage, check_stage, stage_port
-from harness.config import StationConfig
-from harness.errors import HarnessError
+from harness.core.configtypes import StationConfig
+from harness.core.errors import HarnessError
 
 
 @dataclass(frozen=True)

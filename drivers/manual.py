@@ -32,7 +32,7 @@ from typing import Any, Literal
 from drivers.base import Identity, Operator, Positioner, Prompt, StageStatus
 from drivers.errors import DeviceFault, OperatorAbort
 from drivers.operators import is_abort
-from harness.errors import InputError
+from harness.core.errors import InputError
 
 Mode = Literal["confirm", "read-back"]
 MODES: tuple[Mode, ...] = ("confirm", "read-back")

@@ -55,7 +55,7 @@ from typing import Any, Protocol, TextIO
 
 from drivers.base import Operator, Prompt
 from drivers.errors import OperatorAbort
-from harness.errors import HarnessError, InputError
+from harness.core.errors import HarnessError, InputError
 
 #: Answers (case-insensitive, surrounding blanks ignored) that mean "stop the run now".
 ABORT_ANSWERS = frozenset({"abort", "q", "quit"})

@@ -15,7 +15,7 @@ from typing import Any
 from drivers.ads1100 import Ads1100
 from drivers.base import Clock, Operator, Positioner
 from drivers.transport import open_serial
-from harness.errors import InputError
+from harness.core.errors import InputError
 
 
 @dataclass

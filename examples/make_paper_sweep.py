@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.model import nominal_scale_mps2_per_code, predict_codes
+from harness.core.model import nominal_scale_mps2_per_code, predict_codes
 
 G_MPS2 = 9.80665
 SAMPLES = 16

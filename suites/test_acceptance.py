@@ -1,8 +1,9 @@
 """Acceptance suite: per unit (parametrized by the plugin), assert the passport's checks.
 
 The numbers and checks are computed once per session from the unit's journal
-(:mod:`harness.passport`); each test here asserts one group of them, so the unit's verdict is
-PASS only when every group passed, and a failure names the check, its value and its limit.
+(:mod:`harness.station.passport`); each test here asserts one group of them, so the unit's
+verdict is PASS only when every group passed, and a failure names the check, its value and its
+limit.
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from harness.cli import main
-from harness.schema import validate_passport
-from harness.seal import SealState, check_file
+from harness.station.schema import validate_passport
+from harness.station.seal import SealState, check_file
 
 
 def accept(capsys: pytest.CaptureFixture[str], reports: Path, lot: str, *extra: str

@@ -59,11 +59,11 @@ from scipy import stats as sps
 
 from drivers.sim.station import build_sim_station, sim_serial
 from drivers.sim.units import draw_unit, equivalent_linear
-from fixtures.plugin import SIM_SPEC
-from fixtures.station import build_station
-from harness.accept import run_plate
-from harness.canonical import canonical_bytes, sha256_hex
-from harness.config import load_product_spec, parse_station
+from harness.station.accept import run_plate
+from harness.station.build import build_station
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.config import load_product_spec, parse_station
+from harness.station.preflight import SIM_SPEC
 
 pytestmark = pytest.mark.slow
 

@@ -29,8 +29,8 @@ from drivers.base import Channel, VirtualClock
 from drivers.errors import DeviceError, DeviceFault, DeviceNotAnswering, ProtocolError
 from drivers.sim.ads1100_chip import Ads1100Chip
 from drivers.sim.i2c_bus import SimI2cBus, Transaction
-from harness.errors import InputError
-from harness.model import ADS1100_MIN_CODE
+from harness.core.errors import InputError
+from harness.core.model import ADS1100_MIN_CODE
 
 PGAS = (1, 2, 4, 8)
 

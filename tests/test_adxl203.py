@@ -35,7 +35,7 @@ from drivers.sim.units import (
     equivalent_linear,
 )
 from drivers.sim.world import World
-from harness.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code, predict_codes
+from harness.core.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code, predict_codes
 
 G = STANDARD_GRAVITY_MPS2
 QUIET = Adxl203Spec(noise_density_v_per_rthz=0.0)

@@ -10,11 +10,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-import harness.batch as batch
-from harness.batch import BatchFitResult, fit_batch
-from harness.errors import DesignError, InputError
-from harness.fit import fit
-from harness.model import STANDARD_GRAVITY_MPS2
+import harness.core.batch as batch
+from harness.core.batch import BatchFitResult, fit_batch
+from harness.core.errors import DesignError, InputError
+from harness.core.fit import fit
+from harness.core.model import STANDARD_GRAVITY_MPS2
 
 K0 = 0.0015  # (m/s²)/code: ADXL203 at 1 V/g into an ADS1100 at 8 SPS, PGA 1, VDD 5 V
 G = STANDARD_GRAVITY_MPS2

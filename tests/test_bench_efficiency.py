@@ -18,8 +18,8 @@ import pytest
 
 from benchmarks import bench_efficiency as be
 from drivers.sim.adxl203 import NOISE_DENSITY_V_PER_RTHZ, R_FILTER_OHM, sample_noise_v
-from harness.chainnoise import position_mean_sigma_codes, rounding_floor
-from harness.model import STANDARD_GRAVITY_MPS2, predict_codes
+from harness.core.chainnoise import position_mean_sigma_codes, rounding_floor
+from harness.core.model import STANDARD_GRAVITY_MPS2, predict_codes
 
 G = STANDARD_GRAVITY_MPS2
 DESIGNS = ("paper", "up-down", "full-circle", "tumble-4", "reversal-2", "reversal-4",
@@ -47,7 +47,7 @@ def _dwell_sigma_codes(data_rate: int, samples: int) -> float:
 
 @pytest.mark.parametrize(("rate", "samples"), [(8, 16), (16, 32), (128, 256), (32, 7)])
 def test_position_mean_sigma_matches_the_dwell_average(rate: int, samples: int) -> None:
-    """harness.chainnoise (the planner's model) against the dwell average plus the rounding
+    """harness.core.chainnoise (the planner's model) against the dwell average plus the rounding
     floor found by direct integration."""
     lsb_v = 5.0 / {8: 32768, 16: 16384, 32: 8192, 128: 2048}[rate]
     sigma_lsb = sample_noise_v(NOISE_DENSITY_V_PER_RTHZ, R_FILTER_OHM * 1e-6, 1 / rate) / lsb_v

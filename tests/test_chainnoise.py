@@ -1,4 +1,4 @@
-"""The planner's noise model (harness.chainnoise) against the simulated chain read through the
+"""The planner's noise model (harness.core.chainnoise) against the simulated chain read through the
 real ADS1100 driver: the scatter of position means of n samples, with the conversions'
 correlation and the ADC's rounding (which does not average out at 128 SPS)."""
 
@@ -16,8 +16,8 @@ from drivers.sim.adxl203 import Adxl203Spec
 from drivers.sim.i2c_bus import SimI2cBus
 from drivers.sim.units import SimUnit, attach_units
 from drivers.sim.world import World
-from harness.chainnoise import position_mean_sigma_codes, rounding_floor, sample_noise_v
-from harness.model import ADS1100_MIN_CODE
+from harness.core.chainnoise import position_mean_sigma_codes, rounding_floor, sample_noise_v
+from harness.core.model import ADS1100_MIN_CODE
 
 
 def test_one_sample_is_the_documented_noise_plus_quantisation() -> None:

@@ -13,12 +13,14 @@ from drivers import i2c
 from drivers.base import VirtualClock
 from drivers.sim.ads1100_chip import Ads1100Chip
 from drivers.sim.i2c_bus import SimI2cBus
-from harness import cli, cli_scan
+from harness import cli
+from harness.cli import scan as cli_scan
 
 
 def _main(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
           *argv: str) -> tuple[int, str, str]:
-    """Run ``harness.cli.main`` with ``scan`` registered (whether or not cli.py wires it yet)."""
+    """Run ``harness.cli.main`` with ``scan`` registered (whether or not harness.cli wires it
+    yet)."""
     original = cli.build_parser
 
     def build() -> argparse.ArgumentParser:

@@ -17,7 +17,7 @@ from drivers.base import ScaledClock
 from drivers.errors import DeviceFault
 from drivers.sim.zaber_sim import DEFAULT_DEG_PER_STEP
 from drivers.zaber import ZaberAsciiStage
-from harness import cli_simulate
+from harness.cli import simulate as cli_simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 SCALE = 50.0  # station seconds per wall second: a 45° move takes ~40 ms
@@ -25,7 +25,7 @@ SCALE = 50.0  # station seconds per wall second: a 45° move takes ~40 ms
 
 def _start(*args: str) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "harness.cli_simulate", "stage", *args],
+        [sys.executable, "-m", "harness.cli.simulate", "stage", *args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.stdout is not None

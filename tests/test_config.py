@@ -14,8 +14,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from harness.canonical import sha256_hex
-from harness.config import (
+from harness.core.errors import InputError
+from harness.core.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code
+from harness.station.canonical import sha256_hex
+from harness.station.config import (
     LIMIT_UNITS,
     ProductSpec,
     StationConfig,
@@ -25,8 +27,6 @@ from harness.config import (
     parse_product_spec,
     parse_station,
 )
-from harness.errors import InputError
-from harness.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code
 
 DATA = Path(__file__).parent / "data"
 STATION_FILE = DATA / "station_example.toml"

@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.analysis import FitOptions, RunData, analyze_axis
-from harness.config import load_product_spec
-from harness.decision import (
+from harness.core.analysis import FitOptions, RunData, analyze_axis
+from harness.core.model import predict_codes
+from harness.station.config import load_product_spec
+from harness.station.decision import (
     COMPENSATION_FLOOR_FACTOR,
     CompensationResult,
     RunCompleteness,
@@ -19,7 +20,6 @@ from harness.decision import (
     completeness_checks,
     leave_one_out,
 )
-from harness.model import predict_codes
 
 SPEC = load_product_spec(Path(__file__).resolve().parent.parent / "harness" / "data"
                          / "sim_product_spec.toml")

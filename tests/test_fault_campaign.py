@@ -227,10 +227,10 @@ def _no_fsync(fd: object) -> None:
 def run_row(row: Row) -> Outcome:
     """Run one row through ``harness accept`` in this (worker) process."""
     import drivers.sim.station as sim_station
-    import fixtures.station as fixture_station
+    import harness.station.build as fixture_station
     from harness.cli import main
-    from harness.journal import JournalError, read_journal
-    from harness.seal import SealState, check_file
+    from harness.station.journal import JournalError, read_journal
+    from harness.station.seal import SealState, check_file
 
     # What is under test is what the journal holds when a device fails, not its durability
     # across a power cut (tests/test_journal.py covers the journal format): the fsync

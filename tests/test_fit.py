@@ -1,4 +1,4 @@
-"""Acceptance criteria of the estimator core (harness.fit).
+"""Acceptance criteria of the estimator core (harness.core.fit).
 
 Every expected figure below comes either from the model itself (noise-free recovery), from the
 calibration notes (reference/calibration.md §4, §5), or from the Cramér–Rao bound checked by
@@ -15,8 +15,8 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from harness.errors import DesignError, HarnessError, IdentifiabilityError, InputError
-from harness.fit import (
+from harness.core.errors import DesignError, HarnessError, IdentifiabilityError, InputError
+from harness.core.fit import (
     ARC_WARNING_DEG,
     STANDARD_MOUNTINGS,
     FitResult,
@@ -24,7 +24,7 @@ from harness.fit import (
     fit,
     make_sweep,
 )
-from harness.model import STANDARD_GRAVITY_MPS2, predict_codes
+from harness.core.model import STANDARD_GRAVITY_MPS2, predict_codes
 
 G = STANDARD_GRAVITY_MPS2
 K0 = 0.00769  # the paper's nominal scale, (m/s²)/code

@@ -18,9 +18,9 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from harness.errors import DesignError, HarnessError, InputError
-from harness.fit import fit
-from harness.model import STANDARD_GRAVITY_MPS2, predict_codes
+from harness.core.errors import DesignError, HarnessError, InputError
+from harness.core.fit import fit
+from harness.core.model import STANDARD_GRAVITY_MPS2, predict_codes
 
 G = STANDARD_GRAVITY_MPS2
 K0 = 0.00769
@@ -104,7 +104,7 @@ def test_implied_linear_coefficients_are_gaussian_within_six_sd(angles, truth, p
                                                                 seed, weighted, data):
     # The exact method is linear LS in (A, B, C) = (g·cos Δα/k, g·sin Δα/k, δa/k): whatever the
     # noise, the (A, B, C) implied by the reported values are Gaussian with covariance
-    # σ²·(XᵀWX)⁻¹, computed here independently of harness.fit.
+    # σ²·(XᵀWX)⁻¹, computed here independently of harness.core.fit.
     bias, eps, mis = truth
     k = K0 * (1.0 + eps)
     factors = _row_factors(data.draw, angles.size, weighted)

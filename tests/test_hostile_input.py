@@ -40,15 +40,15 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from harness.accept import unit_paths
-from harness.canonical import canonical_bytes, sha256_hex
 from harness.cli import main
-from harness.config import check_name
-from harness.errors import InputError
-from harness.journal import JournalError, read_journal
-from harness.model import predict_codes
-from harness.seal import KEY_ENV, SealState, check_file, seal
-from harness.sweepcsv import OPTIONAL, REQUIRED
+from harness.core.errors import InputError
+from harness.core.model import predict_codes
+from harness.core.sweepcsv import OPTIONAL, REQUIRED
+from harness.station.accept import unit_paths
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.config import check_name
+from harness.station.journal import JournalError, read_journal
+from harness.station.seal import KEY_ENV, SealState, check_file, seal
 
 ROOT = Path(__file__).resolve().parent.parent
 K0 = 0.0015

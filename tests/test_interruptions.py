@@ -16,9 +16,9 @@ from typing import Any
 
 import pytest
 
-from harness.journal import read_journal
-from harness.schema import validate_passport
-from harness.seal import SealState, check_file
+from harness.station.journal import read_journal
+from harness.station.schema import validate_passport
+from harness.station.seal import SealState, check_file
 
 UNITS = ("SIM-0001", "SIM-0002")
 POSITIONS = 91  # the simulated plan: 0…90° in 1° steps
@@ -351,7 +351,7 @@ def test_a_signal_after_the_passports_were_sealed_leaves_the_verdict_s_exit_code
 def _sigint_inside_the_next_hash(monkeypatch: pytest.MonkeyPatch) -> None:
     """Deliver SIGINT from inside the next sha256_hex of the journal: after an append wrote its
     line to the buffer, before the writer chained the line's hash."""
-    import harness.journal as journal_module
+    import harness.station.journal as journal_module
 
     real = journal_module.sha256_hex  # type: ignore[attr-defined]
 
@@ -365,8 +365,8 @@ def _sigint_inside_the_next_hash(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_an_interrupt_inside_a_journal_append_waits_for_the_record_to_be_whole(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from harness.accept import GuardedWriter, InterruptGuard
-    from harness.journal import JournalError, JournalWriter
+    from harness.station.accept import GuardedWriter, InterruptGuard
+    from harness.station.journal import JournalError, JournalWriter
 
     start = {"unit": "U", "lot": "L", "station": {}, "software": {}, "hashes": {}, "plan": {},
              "axes": {}, "utc_ms": 0}

@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from harness.canonical import canonical_bytes, sha256_hex
-from harness.errors import HarnessError
-from harness.journal import (
+from harness.core.errors import HarnessError
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.journal import (
     END_STATUSES,
     GENESIS,
     RECORD_FIELDS,

@@ -1,4 +1,4 @@
-"""Tests of harness.layout: closed forms, invariances, the paper's numbers, the optimizer."""
+"""Tests of harness.core.layout: closed forms, invariances, the paper's numbers, the optimizer."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from harness import layout as L
-from harness.errors import InputError
+from harness.core import layout as L
+from harness.core.errors import InputError
 
 PAPER4 = list(L.PAPER_FOUR_ERRORS_MPS2)
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "layout.md"

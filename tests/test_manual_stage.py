@@ -21,7 +21,7 @@ from drivers.manual import ManualStage, ManualStageConfig, parse_angle
 from drivers.operators import ScriptedOperator, TerminalOperator, UnscriptedPromptError
 from drivers.sim.operator_sim import SimOperator
 from drivers.sim.world import World
-from harness.errors import InputError
+from harness.core.errors import InputError
 
 PLAN = [float(a) for a in np.arange(0.0, 91.0, 5.0)]
 READ_BACK = ManualStageConfig(mode="read-back", tolerance_deg=0.5)

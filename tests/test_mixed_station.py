@@ -11,9 +11,9 @@ import pytest
 from drivers.base import VirtualClock
 from drivers.sim.serial_transport import REGISTRY
 from drivers.sim.zaber_sim import ZaberSimulator
-from fixtures.station import build_station
-from harness.cli_station import station_text
-from harness.config import load_station
+from harness.cli.station import station_text
+from harness.station.build import build_station
+from harness.station.config import load_station
 
 
 @pytest.fixture

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from harness.errors import HarnessError, InputError
-from harness.model import (
+from harness.core.errors import HarnessError, InputError
+from harness.core.model import (
     ADS1100_MIN_CODE,
     STANDARD_GRAVITY_MPS2,
     ads1100_min_code,

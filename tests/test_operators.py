@@ -30,7 +30,7 @@ from drivers.operators import (
     parse_script,
     prompt_lookup_key,
 )
-from harness.errors import HarnessError, InputError
+from harness.core.errors import HarnessError, InputError
 
 pytest_plugins = ["pytester"]
 

@@ -16,15 +16,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from benchmarks.nofsync import no_fsync
-from fixtures.plansim import simulate
-from fixtures.plugin import SIM_SPEC
 from harness.cli import main as harness_main
-from harness.cli_plan import sim_station_config
-from harness.config import StationConfig, load_product_spec
-from harness.errors import InputError
-from harness.fit import fit, make_sweep
-from harness.model import nominal_scale_mps2_per_code, predict_codes
-from harness.planner import (
+from harness.cli.plan import sim_station_config
+from harness.core.errors import InputError
+from harness.core.fit import fit, make_sweep
+from harness.core.model import nominal_scale_mps2_per_code, predict_codes
+from harness.core.planner import (
     NUMBERS,
     Targets,
     _chains,
@@ -35,7 +32,10 @@ from harness.planner import (
     plan,
     uniform_angles,
 )
-from harness.stats import convergence
+from harness.core.stats import convergence
+from harness.station.config import StationConfig, load_product_spec
+from harness.station.plansim import simulate
+from harness.station.preflight import SIM_SPEC
 
 SPEC = load_product_spec(SIM_SPEC)
 
@@ -78,7 +78,7 @@ def test_clustered_angles_are_three_monotonic_clusters_inside_the_travel() -> No
 @pytest.mark.parametrize("n", [30, 45])
 def test_convergence_risk_matches_a_monte_carlo_of_the_check(n: int) -> None:
     """The predicted chance that the convergence check rejects an in-spec run against the
-    check itself (harness.stats.convergence) on noisy sweeps of a short uniform design."""
+    check itself (harness.core.stats.convergence) on noisy sweeps of a short uniform design."""
     cfg = sim_config()
     angles = uniform_angles(0.0, 90.0, n)
     one = convergence_false_reject(angles, _chains(cfg)[:1], SPEC, runs=1, axes_per_unit=1)
@@ -284,7 +284,7 @@ def test_loose_targets_still_keep_the_noise_dependent_checks_within_their_limits
 
 
 def test_range_and_rms_quantiles_against_monte_carlo() -> None:
-    from harness.planner import _range_quantile, _rms_quantile
+    from harness.core.planner import _range_quantile, _rms_quantile
 
     rng = np.random.default_rng(3)
     x = rng.standard_normal((400_000, 4))

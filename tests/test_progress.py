@@ -19,12 +19,13 @@ from hypothesis import strategies as st
 
 from drivers.operators import ScriptedOperator
 from drivers.sim.station import build_sim_station
-from fixtures.plugin import SIM_SPEC
-from fixtures.station import build_station
-from harness.acquisition import Progress, run_acquisition
-from harness.config import PlanConfig, TableConfig, parse_station
-from harness.journal import JournalWriter
-from harness.progress import (
+from harness.core.stationtime import REMOUNT_S, position_times_s, predicted
+from harness.station.acquisition import Progress, run_acquisition
+from harness.station.build import build_station
+from harness.station.config import PlanConfig, TableConfig, parse_station
+from harness.station.journal import JournalWriter
+from harness.station.preflight import SIM_SPEC
+from harness.station.progress import (
     PLAIN_EVERY_S,
     REDRAW_S,
     PlainRenderer,
@@ -35,7 +36,6 @@ from harness.progress import (
     display_for,
     next_remaining_s,
 )
-from harness.stationtime import REMOUNT_S, position_times_s, predicted
 
 TABLE = TableConfig(min_deg=0.0, max_deg=90.0, max_speed_deg_s=30.0, accel_deg_s2=120.0,
                     in_position_s=0.05)

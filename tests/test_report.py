@@ -18,9 +18,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from harness.cli import main
-from harness.report import anchor, axis_verdict, lot_page, unit_page
-from harness.rounding import round_to_u
-from harness.seal import KEY_ENV
+from harness.core.rounding import round_to_u
+from harness.station.report import anchor, axis_verdict, lot_page, unit_page
+from harness.station.seal import KEY_ENV
 
 KEY = "lot-station-key-0123456789abcdef"
 

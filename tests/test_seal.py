@@ -18,11 +18,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from harness.accept import passport_for_journal
-from harness.canonical import canonical_bytes, sha256_hex
-from harness.errors import HarnessError, InputError
-from harness.schema import validate_passport
-from harness.seal import (
+from harness.core.errors import HarnessError, InputError
+from harness.station.accept import passport_for_journal
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.schema import validate_passport
+from harness.station.seal import (
     KEY_ENV,
     SealState,
     StorageError,

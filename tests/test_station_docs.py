@@ -15,10 +15,10 @@ import pytest
 
 from drivers import registry
 from drivers.manual import ManualStageConfig
-from harness import config
-from harness.cli_station import station_text
-from harness.config import STAGE_DRIVERS, parse_station
-from harness.errors import InputError
+from harness.cli.station import station_text
+from harness.core.errors import InputError
+from harness.station import config
+from harness.station.config import STAGE_DRIVERS, parse_station
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "station.md"
 #: keys that hold tables of their own; the reference lists the tables' keys instead

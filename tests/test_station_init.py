@@ -12,9 +12,9 @@ import pytest
 
 from drivers.registry import check_stage
 from harness.cli import main as harness_main
-from harness.cli_station import station_text
-from harness.config import STAGE_DRIVERS, load_plan_file, load_station, plan_file_text
-from harness.errors import InputError
+from harness.cli.station import station_text
+from harness.core.errors import InputError
+from harness.station.config import STAGE_DRIVERS, load_plan_file, load_station, plan_file_text
 
 
 @pytest.mark.parametrize("stage", STAGE_DRIVERS)

@@ -1,4 +1,4 @@
-"""One station, one acceptance: the station lock (harness/lock.py), the serial port's own
+"""One station, one acceptance: the station lock (harness/station/lock.py), the serial port's own
 exclusive lock, and two ``harness accept --sim`` on one reports folder in real processes."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pytest
 
 from drivers.errors import DeviceNotAnswering
 from drivers.transport import open_serial
-from harness.lock import (
+from harness.station.lock import (
     LOCK_DIR_ENV,
     StationBusy,
     acquire,
@@ -30,7 +30,7 @@ from harness.lock import (
 HOLD = """
 import sys, time
 from pathlib import Path
-from harness.lock import acquire
+from harness.station.lock import acquire
 lock = acquire(Path(sys.argv[1]), "station line3", command="harness accept --station line3.toml")
 print("locked", flush=True)
 time.sleep(60)
@@ -117,7 +117,8 @@ def test_the_same_process_nests_instead_of_refusing_itself(locks: Path, tmp_path
     inner.release()
     assert outer.held and outer.path.exists()
     proc = subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
-                           "from harness.lock import acquire; acquire(Path(sys.argv[1]), 'x')",
+                           "from harness.station.lock import acquire; "
+                           "acquire(Path(sys.argv[1]), 'x')",
                            str(outer.path)], capture_output=True, text=True, check=False)
     assert "StationBusy" in proc.stderr  # still held for other processes
     outer.release()

@@ -12,13 +12,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers.sim.station import build_sim_station
-from fixtures.plugin import SIM_SPEC
-from fixtures.station import build_station
-from harness.acquisition import run_acquisition
-from harness.config import PlanConfig, TableConfig, parse_station
-from harness.errors import InputError
-from harness.journal import JournalWriter
-from harness.stationtime import move_time_s, physical_minimum, predicted, station_minimum
+from harness.core.errors import InputError
+from harness.core.stationtime import move_time_s, physical_minimum, predicted, station_minimum
+from harness.station.acquisition import run_acquisition
+from harness.station.build import build_station
+from harness.station.config import PlanConfig, TableConfig, parse_station
+from harness.station.journal import JournalWriter
+from harness.station.preflight import SIM_SPEC
 
 TABLE = TableConfig(min_deg=0.0, max_deg=90.0, max_speed_deg_s=30.0, accel_deg_s2=120.0,
                     in_position_s=0.05)

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from harness.errors import InputError
-from harness.fit import fit, make_sweep
-from harness.model import predict_codes
-from harness.stats import convergence, prefix_estimates, repeatability, repeatability_of
+from harness.core.errors import InputError
+from harness.core.fit import fit, make_sweep
+from harness.core.model import predict_codes
+from harness.core.stats import convergence, prefix_estimates, repeatability, repeatability_of
 
 K0 = 0.0015
 ANGLES = np.arange(0.0, 91.0)

@@ -1,11 +1,11 @@
 """Storage faults during ``harness accept``: a reports folder that is missing, read-only or full,
 and a disk that fails while a journal or a passport is written.
 
-What must hold (the contract of :mod:`harness.accept`): exit code 2 with one line on stderr that
-names the folder or file and the errno's meaning, never a traceback; the affected units ERROR;
-every journal keeps the samples written before the fault and verifies up to its last complete
-line; no temp file, and no passport file unless it is a sealed one — a passport that cannot be
-written leaves no file at all.
+What must hold (the contract of :mod:`harness.station.accept`): exit code 2 with one line on
+stderr that names the folder or file and the errno's meaning, never a traceback; the affected
+units ERROR; every journal keeps the samples written before the fault and verifies up to its
+last complete line; no temp file, and no passport file unless it is a sealed one — a passport
+that cannot be written leaves no file at all.
 
 Root ignores permissions, so a read-only or full folder is a real tmpfs mount (skipped, with
 the reason, where mounting is not allowed), and a failing disk is simulated by making
@@ -26,8 +26,8 @@ import pytest
 
 from drivers.zaber import ZaberAsciiStage
 from harness.cli import main
-from harness.journal import read_journal
-from harness.seal import SealState, check_file
+from harness.station.journal import read_journal
+from harness.station.seal import SealState, check_file
 
 UNITS = ("SIM-0001", "SIM-0002")
 

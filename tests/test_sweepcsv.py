@@ -13,10 +13,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harness.errors import InputError
-from harness.sweepcsv import read_sweep, read_sweep_strict
-from harness.sweepfast import read_plain
-from harness.sweeptable import FLOATS, INTS, LABELS, OPTIONAL, SweepTable
+from harness.core.errors import InputError
+from harness.core.sweepcsv import read_sweep, read_sweep_strict
+from harness.core.sweepfast import read_plain
+from harness.core.sweeptable import FLOATS, INTS, LABELS, OPTIONAL, SweepTable
 
 
 def examples(share: float) -> int:

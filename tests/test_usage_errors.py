@@ -16,10 +16,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fixtures.preflight import SIM_SPEC, AcceptRequest, check_acceptance, runs_needed
 from harness.cli import main
-from harness.config import load_product_spec
-from harness.errors import InputError
+from harness.core.errors import InputError
+from harness.station.config import load_product_spec
+from harness.station.preflight import SIM_SPEC, AcceptRequest, check_acceptance, runs_needed
 
 REPO = Path(__file__).resolve().parent.parent
 SUITES = REPO / "suites"

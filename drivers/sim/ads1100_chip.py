@@ -40,7 +40,7 @@ from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 from drivers.base import Clock
-from harness.model import ADS1100_MIN_CODE, ADS1100_PGA
+from harness.core.model import ADS1100_MIN_CODE, ADS1100_PGA
 
 DATA_RATES_SPS: tuple[int, ...] = (128, 32, 16, 8)
 POWER_UP_CONFIG = 0x8C

@@ -73,13 +73,13 @@ from drivers.sim.noise import stream
 from drivers.sim.world import World
 
 # the chain's noise model is shared with the planner (re-exported for the simulator's users)
-from harness.chainnoise import NOISE_DENSITY_V_PER_RTHZ as NOISE_DENSITY_V_PER_RTHZ
-from harness.chainnoise import R_FILTER_OHM as R_FILTER_OHM
-from harness.chainnoise import enbw_hz as enbw_hz
-from harness.chainnoise import filter_f3db_hz as filter_f3db_hz
-from harness.chainnoise import lag_correlation as lag_correlation
-from harness.chainnoise import sample_noise_v as sample_noise_v
-from harness.model import STANDARD_GRAVITY_MPS2
+from harness.core.chainnoise import NOISE_DENSITY_V_PER_RTHZ as NOISE_DENSITY_V_PER_RTHZ
+from harness.core.chainnoise import R_FILTER_OHM as R_FILTER_OHM
+from harness.core.chainnoise import enbw_hz as enbw_hz
+from harness.core.chainnoise import filter_f3db_hz as filter_f3db_hz
+from harness.core.chainnoise import lag_correlation as lag_correlation
+from harness.core.chainnoise import sample_noise_v as sample_noise_v
+from harness.core.model import STANDARD_GRAVITY_MPS2
 
 _BLOCK_SAMPLES = 1024  # conversions per block of pre-drawn normals
 _GAP_EPS_S = 1e-9  # float noise in back-to-back window times is not a gap

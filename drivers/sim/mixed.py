@@ -22,7 +22,7 @@ from drivers.sim.i2c_bus import SimI2cBus
 from drivers.sim.station import sim_serial
 from drivers.sim.units import draw_unit
 from drivers.sim.world import World
-from harness.config import SlotConfig
+from harness.core.configtypes import SlotConfig
 
 
 def simulated_buses(slots: Sequence[SlotConfig], world: World, *, seed: int = 0

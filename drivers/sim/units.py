@@ -19,7 +19,7 @@ from drivers.sim.adxl203 import Adxl203Axis, Adxl203Spec, AxisErrors
 from drivers.sim.i2c_bus import SimI2cBus
 from drivers.sim.noise import stream
 from drivers.sim.world import World
-from harness.model import STANDARD_GRAVITY_MPS2
+from harness.core.model import STANDARD_GRAVITY_MPS2
 
 AXIS_PHASES_DEG: dict[str, float] = {"X": 0.0, "Y": 90.0}
 FIRST_ADDRESS = 0x48

@@ -34,7 +34,7 @@ PASS** is an out-of-spec unit with verdict PASS; a **false FAIL** an in-spec uni
 other verdict — except a *retest*, which a prototype disturbance check can ask for
 (:func:`disturbance_check`): it rejects nothing.
 
-Prototype checks proposed for ``harness/decision.py`` (docs/robustness.md, "Proposed code"):
+Prototype checks proposed for ``harness/station/decision.py`` (docs/robustness.md, "Proposed code"):
 :func:`stuck_bits_check`, :func:`k2_fit_check`, :func:`disturbance_check`.
 """
 
@@ -57,16 +57,16 @@ from drivers.sim.adxl203 import Adxl203Axis, AxisErrors, NoiseBurst
 from drivers.sim.station import SIM_SAMPLES, SIM_SETTLE_S, build_sim_station
 from drivers.sim.units import equivalent_linear
 from drivers.sim.world import TableAngleError, World
-from fixtures.plugin import SIM_SPEC
-from fixtures.station import build_station
-from harness.accept import run_plate
-from harness.analysis import FitOptions, RunData, analyze_axis
-from harness.canonical import canonical_bytes, sha256_hex
-from harness.config import ProductSpec, load_product_spec, parse_station
-from harness.errors import HarnessError
-from harness.journal import read_journal
-from harness.model import STANDARD_GRAVITY_MPS2
-from harness.passport import axis_data
+from harness.core.analysis import FitOptions, RunData, analyze_axis
+from harness.core.errors import HarnessError
+from harness.core.model import STANDARD_GRAVITY_MPS2
+from harness.station.accept import run_plate
+from harness.station.build import build_station
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.config import ProductSpec, load_product_spec, parse_station
+from harness.station.journal import read_journal
+from harness.station.passport import axis_data
+from harness.station.preflight import SIM_SPEC
 
 #: In spec: every truth at most this fraction of its limit.
 IN_SPEC_FRACTION = 0.8
@@ -461,7 +461,7 @@ class Verdict:
     scenario: Scenario
     outcome: Outcome
     judgement: Judgement
-    extra_failed: tuple[str, ...] = ()  # prototype checks (not in harness/decision.py yet)
+    extra_failed: tuple[str, ...] = ()  # prototype checks (not in harness/station/decision.py yet)
     retest: tuple[str, ...] = ()  # prototype disturbance checks: the verdict becomes a retest
 
     @property
@@ -515,7 +515,7 @@ def evaluate(s: Scenario, extra_checks: Sequence[ExtraCheck] = (),
     return Verdict(s, outcome, judge(truths, product_spec()), extra, retest)
 
 
-# --- prototype checks (proposed for harness/decision.py) ---------------------------------------
+# --- prototype checks (proposed for harness/station/decision.py) -------------------------------
 
 
 def stuck_bits(codes: Sequence[int], *, min_bit: int = 0) -> list[int]:
@@ -551,7 +551,7 @@ def stuck_bits_check(outcome: Outcome) -> list[str]:
 
 def k2_fit_check(outcome: Outcome) -> list[str]:
     """The guarded limit checks judged on a fit with the K2 (sin²) column: the pooled bias,
-    scale error and misalignment of :func:`harness.analysis.analyze_axis` with
+    scale error and misalignment of :func:`harness.core.analysis.analyze_axis` with
     ``FitOptions(k2=True)``, each ``|value| + k·u ≤ limit``."""
     spec = product_spec()
     failed = []

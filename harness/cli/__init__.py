@@ -1,0 +1,51 @@
+"""The harness command line: one sub-command module per job, errors as one line, exit codes per
+docs/design.md (0 success/all PASS, 1 a FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from harness import __version__
+from harness.core.errors import HarnessError
+
+_DESCRIPTION = ("Passport MEMS accelerometer units on a tilt table. Exit codes: 0 success (all "
+                "PASS), 1 a FAIL or a seal that does not hold, 2 ERROR, INCOMPLETE or a usage "
+                "error. Start with 'harness accept --sim'; 'harness COMMAND --help' for each "
+                "command.")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with usage errors as one line and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from harness.cli import accept, check, fit, layout, plan, scan, simulate, station
+
+    parser = _Parser(prog="harness", description=_DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"harness {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for module in (accept, fit, layout, plan, scan, simulate, check, station):
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except HarnessError as exc:
+        print(f"harness {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"harness {args.command}: interrupted", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    return code
+

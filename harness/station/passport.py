@@ -1,0 +1,216 @@
+"""A unit's passport, computed from its journal alone (live runs and ``harness replay`` call the
+same function, so their numbers are identical by construction)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from harness import __version__
+from harness.core.analysis import AxisAnalysis, FitOptions, RunData, analyze_axis
+from harness.core.errors import HarnessError
+from harness.station.config import ProductSpec, parse_product_spec
+from harness.station.decision import (
+    Check,
+    RunCompleteness,
+    analysis_checks,
+    compensation_checks,
+    completeness_checks,
+    leave_one_out,
+)
+from harness.station.journal import Journal
+
+SCHEMA_VERSION = "1.0"
+VERDICTS = ("PASS", "FAIL", "ERROR", "INCOMPLETE")
+#: A read-back angle further than this from the commanded one marks the position off target.
+ON_TARGET_TOLERANCE_DEG = 0.05
+
+
+@dataclass(frozen=True)
+class AxisData:
+    """One axis's rows of every run, rebuilt from the journal."""
+
+    runs: tuple[RunData, ...]
+    completeness: tuple[RunCompleteness, ...]
+
+
+def axis_data(journal: Journal) -> dict[str, AxisData]:
+    """Per axis, the mean codes of each position of each completed run (the last attempt of a
+    run after a resume), at the read-back table angle."""
+    start = journal.start
+    axes = start["axes"]
+    planned = len(start["plan"]["angles_deg"])
+    attempts: dict[int, list[dict[str, Any]]] = {}
+    current: int | None = None
+    completed: set[int] = set()
+    for rec in journal.records:
+        if rec["type"] == "run_start":
+            current = int(rec["run"])
+            attempts[current] = []
+            completed.discard(current)
+        elif rec["type"] == "position" and current is not None and rec["run"] == current:
+            attempts[current].append(rec)
+        elif rec["type"] == "run_end":
+            completed.add(int(rec["run"]))
+    mountings = start["plan"]["mountings"]
+    out: dict[str, AxisData] = {}
+    for name, ax in axes.items():
+        runs: list[RunData] = []
+        comp: list[RunCompleteness] = []
+        for run in sorted(completed):
+            positions = attempts.get(run, [])
+            mounting = mountings[run % len(mountings)]
+            angles, codes, stds, ts = [], [], [], []
+            saturated = off = 0
+            for p in positions:
+                ch = p["channels"][name]
+                angles.append(float(p["readback_deg"]))
+                codes.append(float(ch["mean"]))
+                stds.append(float(ch["std"]) / math.sqrt(ch["n"]) if ch["n"] > 1 else 0.0)
+                ts.append(float(p["t_s"]))
+                saturated += int(ch["saturated"])
+                off += abs(float(p["readback_deg"]) - float(p["commanded_deg"])) > \
+                    ON_TARGET_TOLERANCE_DEG
+            comp.append(RunCompleteness(run + 1, planned, len(positions), saturated, off))
+            runs.append(RunData(run=run + 1, angle_deg=angles, code=codes,
+                                phase_deg=float(ax["phase_deg"][mounting]),
+                                t_s=[t - ts[0] for t in ts] if ts else None,
+                                mounting=mounting))
+        out[name] = AxisData(tuple(runs), tuple(comp))
+    return out
+
+
+def spec_from_journal(journal: Journal) -> ProductSpec:
+    spec = journal.start["spec"]
+    return parse_product_spec(spec["content"], "journal spec", spec["sha256"])
+
+
+def _verdict(journal: Journal, checks: Sequence[Check], error: str | None) -> tuple[str, str]:
+    end = journal.end
+    if end is None:
+        return "INCOMPLETE", "run interrupted (journal has no end record)"
+    if end["status"] == "aborted":
+        return "INCOMPLETE", str(end.get("message") or "run aborted")
+    if end["status"] == "error":
+        return "ERROR", str(end.get("message") or "hardware or software fault")
+    failed = [f"{c.axis}:{c.name}" for c in checks if not c.passed]
+    if failed:  # the named checks first: they say what is wrong with the unit
+        tail = f"; {error}" if error is not None else ""
+        return "FAIL", "failed checks: " + ", ".join(failed) + tail
+    if error is not None:
+        return "FAIL", error
+    return "PASS", "every check passed"
+
+
+def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: int,
+                   extra_events: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
+    """The unsealed passport document of the unit whose journal this is."""
+    start = journal.start
+    spec = spec_from_journal(journal)
+    g = float(start["station"]["g_mps2"])
+    data = axis_data(journal)
+    axes_out: dict[str, Any] = {}
+    all_checks: list[Check] = []
+    error: str | None = None
+    complete = journal.end is not None and journal.end["status"] == "complete"
+    for name, ax in start["axes"].items():
+        d = data[name]
+        checks = completeness_checks(name, d.completeness, int(start["plan"]["runs"]))
+        entry: dict[str, Any] = {"k0_mps2_per_code": ax["k0_mps2_per_code"]}
+        if d.runs and complete:
+            opts = FitOptions(k0_mps2_per_code=float(ax["k0_mps2_per_code"]), g_mps2=g,
+                              tolerance_u=spec.convergence_tolerance_u)
+            try:
+                analysis = analyze_axis(name, d.runs, opts)
+            except HarnessError as exc:
+                error = str(exc)  # names the axis and run already
+            else:
+                checks += analysis_checks(name, analysis, spec)
+                loo = leave_one_out(d.runs, analysis, opts)
+                checks += compensation_checks(name, loo, spec)
+                entry.update(_axis_entry(analysis, opts))
+                for run_entry, rd in zip(entry["runs"], d.runs, strict=True):
+                    run_entry["angle_deg"] = [float(x) for x in rd.angle_deg]
+                    # the per-position mean codes: a report plots the raw data it was fitted to
+                    run_entry["code"] = [float(x) for x in rd.code]
+                entry["compensation"]["leave_one_out"] = [c.to_dict() for c in loo]
+        entry["checks"] = [c.to_dict() for c in checks]
+        axes_out[name] = entry
+        all_checks += checks
+    verdict, reason = _verdict(journal, all_checks, error)
+    events = [r for r in journal.records if r["type"] == "event"] + list(extra_events)
+    return _clean_doc({
+        "schema_version": SCHEMA_VERSION,
+        "unit": start["unit"],
+        "lot": start["lot"],
+        "product": spec.product,
+        "verdict": verdict,
+        "verdict_reason": reason,
+        "axes": axes_out,
+        "station": {
+            "id": start["station"]["id"],
+            "g_mps2": g,
+            "g_source": start["station"]["g_source"],
+            "instruments": start["station"]["instruments"],
+            "operator": start["station"]["operator"],
+        },
+        "plan": start["plan"],
+        "spec": spec.to_dict(),
+        "events": events,
+        "traceability": {
+            "software_version": start["software"]["version"],
+            "git_revision": start["software"]["git_revision"],
+            "replayed_by": __version__,
+            "station_config_sha256": start["hashes"]["station_config"],
+            "product_spec_sha256": spec.sha256,
+            "journal_sha256": journal_sha256,
+            "journal_records": len(journal.records),
+            # bounded retries the drivers recovered over the whole acquisition
+            "retries": None if journal.end is None else journal.end.get("retries"),
+            "started_utc_ms": start["utc_ms"],
+            "finished_utc_ms": finished_utc_ms,
+            "method": "exact",
+        },
+    })
+
+
+def _clean_doc(doc: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = _clean(doc)
+    return out
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _axis_entry(a: AxisAnalysis, opts: FitOptions) -> dict[str, Any]:
+    d = a.to_dict(traces=True)
+    pooled = a.pooled
+    return _clean_doc({
+        "runs": d["runs"],
+        "pooled": d["pooled"],
+        "repeatability": d["repeatability"],
+        "convergence": d["convergence"],
+        "design": d["design"],
+        "misalignment_measures": a.fits[0].misalignment_measures,
+        "compensation": {
+            "model": "a = g·sin(asin((k·N − bias)/g) − misalignment)",
+            "bias_mps2": pooled["bias_mps2"],
+            "scale_mps2_per_code": pooled["scale_mps2_per_code"],
+            "misalignment_deg": pooled["misalignment_deg"],
+            "g_mps2": opts.g_mps2,
+        },
+    })
