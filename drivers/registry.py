@@ -3,19 +3,33 @@
 The simulated station uses the same entries with simulated transports (a pty or ``simserial://``
 URL, python-can's ``virtual`` bus, a simulated I2C bus, a simulated operator) — never other
 driver classes.
+
+The station application (``harness.station``) imports drivers only through this module,
+:mod:`drivers.base` and :mod:`drivers.errors`, so what it needs of a concrete driver or
+simulator is here: the I2C buses (:func:`open_bus`, :func:`require_addresses`), parallel reads
+of the plate, and at the end the simulated station, its plan and faults, and the operator
+script reader. Those import the simulators only when called (a real station never loads them).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from drivers.ads1100 import Ads1100
-from drivers.base import Clock, Operator, Positioner
+from drivers.ads1100 import Ads1100, read_parallel
+from drivers.base import Channel, Clock, Operator, Positioner, Samples
+from drivers.i2c import open_bus as open_bus
+from drivers.i2c import require_addresses as require_addresses
 from drivers.transport import open_serial
 from harness.core.errors import InputError
+
+if TYPE_CHECKING:
+    from drivers.sim.station import ScheduledFault as ScheduledFault
+    from drivers.sim.station import SimStation as SimStation
+    from harness.core.configtypes import SlotConfig
 
 
 @dataclass
@@ -181,3 +195,78 @@ def build_stage(table: Mapping[str, Any], *, clock: Clock, operator: Operator | 
 def build_channel(bus: Any, bus_number: int, address: int, clock: Clock) -> Ads1100:
     """One ADS1100 channel on an open bus."""
     return Ads1100(bus, address, clock, bus_number=bus_number)
+
+
+def read_plate(channels: Sequence[Channel], n: int) -> list[Samples]:
+    """``n`` samples of every plate channel, converted in parallel (ADS1100s only)."""
+    ads = [c for c in channels if isinstance(c, Ads1100)]
+    if len(ads) != len(channels):
+        raise InputError("read_parallel: every plate channel must be an ADS1100")
+    return read_parallel(ads, n)
+
+
+# --- the simulated station ---------------------------------------------------------------------
+
+
+def simulated_plate(slots: Sequence[SlotConfig], stage: Positioner, clock: Clock
+                    ) -> tuple[dict[int, Any], Positioner]:
+    """A station file's own plate simulated (``[i2c] simulated = true``): one simulated bus per
+    bus number with a simulated unit at every configured address, and ``stage`` wrapped so that
+    the units see the angle it was last sent to."""
+    from drivers.sim.mixed import StageFollowingWorld, simulated_buses
+    from drivers.sim.world import World
+
+    world = World(clock)
+    buses: dict[int, Any] = dict(simulated_buses(slots, world))
+    return buses, StageFollowingWorld(stage, world)
+
+
+def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-ascii",
+                      faulty: Sequence[str] = (), time_scale: float | None = None,
+                      use_pty: bool = True, motion: Mapping[str, Any] | None = None
+                      ) -> SimStation:
+    """The built-in simulated station (:func:`drivers.sim.station.build_sim_station`, whose
+    defaults these are)."""
+    # looked up when called, so that a test replacing the simulator's factory reaches every
+    # caller
+    from drivers.sim import station
+
+    return station.build_sim_station(n_units=n_units, seed=seed, stage=stage, faulty=faulty,
+                                     time_scale=time_scale, use_pty=use_pty, motion=motion)
+
+
+def sim_serial(index: int) -> str:
+    """The simulated unit at plate place ``index`` (0-based): SIM-0001, SIM-0002, …"""
+    from drivers.sim.station import sim_serial
+
+    return sim_serial(index)
+
+
+def sim_plan() -> Mapping[str, Any]:
+    """The simulated station's ``[plan]`` table (the paper's 0…90° in 1° steps)."""
+    from drivers.sim.station import SIM_PLAN
+
+    return SIM_PLAN
+
+
+def sim_runs() -> int:
+    """The simulated station's runs per unit."""
+    from drivers.sim.station import SIM_RUNS
+
+    return SIM_RUNS
+
+
+def parse_sim_fault(spec: str, stage: str) -> ScheduledFault:
+    """A ``--sim-fault`` spec on the simulated ``stage``, parsed, not scheduled; raises
+    ValueError naming what is wrong."""
+    from drivers.sim.station import parse_fault
+
+    return parse_fault(spec, stage)
+
+
+def load_operator_script(path: str | Path) -> dict[str, Any]:
+    """An operator script (JSON or TOML), read and parsed: prompt key → answer(s); raises
+    InputError for the first problem."""
+    from drivers.operators import load_script
+
+    return dict(load_script(path))

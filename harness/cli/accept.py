@@ -11,12 +11,15 @@ import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from harness.core.errors import InputError
 from harness.station.canonical import canonical_bytes
 from harness.station.journal import JournalError
 from harness.station.seal import StorageError
+
+if TYPE_CHECKING:
+    from harness.station.verdicts import AcceptanceResult
 
 
 def register(sub: Any) -> None:
@@ -145,10 +148,10 @@ class _Collector:
     def pytest_configure(self, config: Any) -> None:
         self.config = config
 
-    def run(self) -> Any:
-        from fixtures.plugin import RUN_KEY
+    def run(self) -> AcceptanceResult | None:
+        from harness.station.verdicts import RESULT_KEY
 
-        return None if self.config is None else self.config.stash.get(RUN_KEY, None)
+        return None if self.config is None else self.config.stash.get(RESULT_KEY, None)
 
 
 def run_accept(args: argparse.Namespace) -> int:

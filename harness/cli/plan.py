@@ -85,8 +85,8 @@ def register(sub: Any) -> None:
 
 def sim_station_config(n_units: int) -> StationConfig:
     """The built-in simulated station's configuration (what ``harness accept --sim`` runs)."""
-    from drivers.sim.station import build_sim_station
-    from fixtures.plugin import SIM_SPEC
+    from drivers.registry import build_sim_station
+    from harness.station.preflight import SIM_SPEC
 
     if not 1 <= n_units <= 32:
         raise InputError(f"--sim-units {n_units}: expected 1..32")

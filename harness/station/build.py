@@ -1,29 +1,32 @@
 """Building a :class:`harness.station.acquisition.Station` from a station configuration, on
-real buses or on the simulated station's (the drivers are the same either way)."""
+real buses or on the simulated station's (the drivers are the same either way).
+
+Every driver is reached through :mod:`drivers.registry`: this module never names a concrete
+driver or simulator."""
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
-from drivers.ads1100 import Ads1100, read_parallel
-from drivers.base import Channel, Clock, MonotonicClock, Operator, Samples
-from drivers.i2c import open_bus, require_addresses
-from drivers.registry import build_channel, build_stage
-from drivers.sim.station import SimStation
+from drivers.base import Channel, Clock, MonotonicClock, Operator
+from drivers.registry import (
+    build_channel,
+    build_stage,
+    open_bus,
+    read_plate,
+    require_addresses,
+    simulated_plate,
+)
 from harness.core.errors import InputError
 from harness.station.acquisition import PlateChannel, Station
 from harness.station.config import StationConfig
 
+if TYPE_CHECKING:
+    from drivers.registry import SimStation
+
 BusFactory = Callable[[int], Any]
-
-
-def _read_parallel(channels: Sequence[Channel], n: int) -> list[Samples]:
-    ads = [c for c in channels if isinstance(c, Ads1100)]
-    if len(ads) != len(channels):
-        raise InputError("read_parallel: every plate channel must be an ADS1100")
-    return read_parallel(ads, n)
 
 
 def assign_units(cfg: StationConfig, units: list[str]) -> list[str]:
@@ -62,12 +65,7 @@ def build_station(cfg: StationConfig, units: list[str], *, clock: Clock | None =
         positioner = stage.positioner
         buses: dict[int, Any] = {}
         if cfg.simulated_i2c and sim is None:
-            from drivers.sim.mixed import StageFollowingWorld, simulated_buses
-            from drivers.sim.world import World
-
-            world = World(clock)
-            buses = dict(simulated_buses(cfg.slots, world))
-            positioner = StageFollowingWorld(stage.positioner, world)
+            buses, positioner = simulated_plate(cfg.slots, stage.positioner, clock)
         plate: list[PlateChannel] = []
         for slot, serial in zip(cfg.slots, serials, strict=True):
             if not serial:
@@ -92,7 +90,7 @@ def build_station(cfg: StationConfig, units: list[str], *, clock: Clock | None =
         raise
     station = Station(
         config=cfg, positioner=positioner, channels=plate, clock=clock,
-        read_parallel=_read_parallel, operator=operator, operator_name=operator_name,
+        read_parallel=read_plate, operator=operator, operator_name=operator_name,
         closers=closers,
         retry_counters=[stage.retries, *[_retries_of(c.channel) for c in plate]],
     )

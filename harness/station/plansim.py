@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers.sim.station import build_sim_station
+from drivers.registry import build_sim_station
 from harness.core.errors import InputError
 from harness.core.planner import NUMBERS, Proposal
 from harness.core.stationtime import station_minimum

@@ -173,7 +173,7 @@ def check_names(req: AcceptRequest) -> None:
 
 def _sim_units(req: AcceptRequest) -> tuple[tuple[str, ...], tuple[int, ...]]:
     """The simulated plate's names and the faulty units' places on it."""
-    from drivers.sim.station import sim_serial
+    from drivers.registry import sim_serial
 
     if req.units:
         if req.sim_units is not None and req.sim_units != len(req.units):
@@ -195,11 +195,11 @@ def _sim_units(req: AcceptRequest) -> tuple[tuple[str, ...], tuple[int, ...]]:
 
 
 def _faults(req: AcceptRequest, stage: str, runs: int, positions: int, plan: str) -> None:
-    from drivers.sim.station import parse_fault
+    from drivers.registry import parse_sim_fault
 
     for spec in req.sim_faults:
         try:
-            fault = parse_fault(spec, stage)
+            fault = parse_sim_fault(spec, stage)
         except ValueError as exc:
             raise InputError(f"--sim-fault: {exc}") from None
         if fault.run >= runs:
@@ -244,7 +244,7 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
     mountings: tuple[str, ...] = ("A",)
     stage = req.sim_stage or SIM_STAGE
     if req.sim:
-        from drivers.sim.station import SIM_PLAN, SIM_RUNS
+        from drivers.registry import sim_plan, sim_runs
 
         if stage not in STAGE_DRIVERS:
             raise InputError(f"--sim-stage {stage!r}: expected one of {', '.join(STAGE_DRIVERS)}")
@@ -253,8 +253,8 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
             plan_file = _named("--sim-plan", lambda: load_plan_file(Path(str(req.sim_plan))))
             plan, plan_name = parse_plan(plan_file.plan, plan_file.source), req.sim_plan
         else:
-            plan, plan_name = parse_plan(SIM_PLAN, "simulated station"), "the simulated plan"
-        runs_given = SIM_RUNS
+            plan, plan_name = parse_plan(sim_plan(), "simulated station"), "the simulated plan"
+        runs_given = sim_runs()
         spec = load_product_spec(SIM_SPEC)
         reports = Path(req.reports_dir) if req.reports_dir else cwd / "reports"
         key = load_key(None)
@@ -279,10 +279,10 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
     positions = len(plan.angles_deg)
     _faults(req, stage, runs, positions, plan_name)
     if req.operator_script is not None:
-        from drivers.operators import load_script
+        from drivers.registry import load_operator_script
 
         script = req.operator_script
-        _named("--operator-script", lambda: load_script(script))
+        _named("--operator-script", lambda: load_operator_script(script))
     if reports.is_dir() or req.resume:  # a missing folder is the reports-folder check's
         _lot(req, reports, units)
     return Acceptance(req, units, runs, positions, reports, spec, station, plan_file, stage,
