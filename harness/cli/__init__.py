@@ -1,5 +1,12 @@
-"""The harness command line: one sub-command module per job, errors as one line, exit codes per
-docs/design.md (0 success/all PASS, 1 a FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage)."""
+"""The harness command line: one sub-command module per job (``accept`` with ``verify``,
+``replay`` and ``report``; ``fit``, ``layout``, ``plan``, ``scan``, ``simulate``, ``check``,
+``station``) and :func:`main` here, errors as one line, exit codes per docs/design.md (0
+success/all PASS, 1 a FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage).
+
+May import anything of ``harness`` and ``drivers``, never ``fixtures`` or ``suites``: ``harness
+accept`` runs pytest with the plugin named as ``-p fixtures.plugin`` and finds the suites'
+folder without importing either.
+"""
 
 from __future__ import annotations
 
