@@ -42,6 +42,15 @@ def _plain_ticks(ax: Axes) -> None:
     ax.yaxis.set_major_formatter(ScalarFormatter(useOffset=False))
 
 
+def _parameter_panel(ax: Axes, label: str, unit: str, xlabel: str) -> None:
+    """Title, axis labels, plain ticks and grid of one parameter's panel."""
+    ax.set_title(label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(f"{label}, {unit}")
+    _plain_ticks(ax)
+    ax.grid(alpha=0.3)
+
+
 def codes_figure(axis: str, entry: dict[str, Any]) -> str | None:
     """Mean ADC code per position against the read-back angle, every run, with the fitted
     curve of the first run; below, every run's residuals in mm/s². None when the passport
@@ -82,7 +91,10 @@ def convergence_figure(axis: str, entry: dict[str, Any]) -> str | None:
     """Per parameter, each run's estimate after the first n measurements, with the band of
     final value ± tolerance that the convergence check uses; the y range is cut to the bands
     so the first, wildly uncertain estimates leave the panel."""
-    per_run = [c for c in entry["convergence"]["per_run"] if c.get("trace")]
+    # per_run is parallel to runs: pair them before dropping runs without a trace, so each
+    # line carries its own run's number
+    per_run = [(run, c) for run, c in zip(entry["runs"], entry["convergence"]["per_run"],
+                                          strict=False) if c.get("trace")]
     if not per_run:
         return None
     converged_at = entry["convergence"].get("converged_at")
@@ -91,13 +103,13 @@ def convergence_figure(axis: str, entry: dict[str, Any]) -> str | None:
         for ax, (name, label, unit) in zip(panels, PARAMETERS, strict=True):
             lows: list[float] = []
             highs: list[float] = []
-            for i, conv in enumerate(per_run):
+            for i, (run, conv) in enumerate(per_run):
                 trace, tol = conv["trace"].get(name), conv["tolerance"].get(name)
                 final = conv["final"].get(name)
                 if not trace or tol is None or final is None:
                     continue
                 ax.plot(conv["n_rows"], [float("nan") if v is None else v for v in trace],
-                        "-", lw=1.0, color=f"C{i}", label=f"run {i + 1}")
+                        "-", lw=1.0, color=f"C{i}", label=_run_label(run))
                 ax.axhspan(final - tol, final + tol, color=f"C{i}", alpha=0.12, lw=0)
                 lows.append(final - 4.0 * tol)
                 highs.append(final + 4.0 * tol)
@@ -105,11 +117,7 @@ def convergence_figure(axis: str, entry: dict[str, Any]) -> str | None:
                 ax.set_ylim(min(lows), max(highs))
             if converged_at is not None:
                 ax.axvline(converged_at, color="k", ls="--", lw=0.8)
-            ax.set_title(label)
-            ax.set_xlabel("measurements used")
-            ax.set_ylabel(f"{label}, {unit}")
-            _plain_ticks(ax)
-            ax.grid(alpha=0.3)
+            _parameter_panel(ax, label, unit, "measurements used")
         fig.suptitle(f"Axis {axis}: convergence of the estimates", fontsize=10)
         fig.tight_layout()
         handles, labels = panels[0].get_legend_handles_labels()
@@ -134,11 +142,7 @@ def runs_figure(axis: str, entry: dict[str, Any]) -> str:
             numbers = [int(r["run"]) for r in runs]
             ax.set_xticks(numbers)
             ax.set_xlim(min(numbers) - 0.5, max(numbers) + 0.5)
-            ax.set_title(label)
-            ax.set_xlabel("run")
-            ax.set_ylabel(f"{label}, {unit}")
-            _plain_ticks(ax)
-            ax.grid(alpha=0.3)
+            _parameter_panel(ax, label, unit, "run")
         fig.suptitle(f"Axis {axis}: each run against the pooled value", fontsize=10)
         fig.tight_layout()
         return _svg(fig)
