@@ -18,6 +18,15 @@ settings.register_profile("robustness", deadline=None, max_examples=5000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
+@pytest.fixture(autouse=True)
+def _private_station_locks(tmp_path_factory: pytest.TempPathFactory,
+                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every test takes station locks in a folder of its own (the harness and its subprocesses
+    read ``HARNESS_LOCK_DIR``): tests run in parallel, and two that use the same station id
+    must not see each other's lock, nor a lock of a station really running on this machine."""
+    monkeypatch.setenv("HARNESS_LOCK_DIR", str(tmp_path_factory.mktemp("locks")))
+
+
 def _shares_a_fixture(item: pytest.Item) -> bool:
     """Whether the test uses a module-, class- or session-scoped fixture of the project's own
     (the fault campaign, the statistical population, a lot acquired for a module...)."""
