@@ -72,6 +72,7 @@ from harness.station.build import build_station
 from harness.station.canonical import canonical_bytes, sha256_hex
 from harness.station.config import load_product_spec, parse_station
 from harness.station.journal import Journal, JournalWriter, read_journal
+from harness.station.keys import sim_signer
 from harness.station.preflight import SIM_SPEC
 
 SEED = 1
@@ -182,10 +183,12 @@ def measure(case: Case, *, seed: int = SEED, runs: int = RUNS,
         station = build_station(cfg, serials, operator=sim.operator,
                                 operator_name="simulated operator", sim=sim)
         writers: dict[str, JournalWriter] = {}
+        signer = sim_signer(root)
         try:
             for u in serials:
-                writers[u] = JournalWriter.create(root / f"{u}.journal.jsonl",
-                                                  start_record(station, u, LOT, spec))
+                writers[u] = JournalWriter.create(
+                    root / f"{u}.journal.jsonl",
+                    start_record(station, u, LOT, spec, attempt=1, signer=signer), signer)
             # raises AcquisitionError on any fault: a faulted run has no station time to report
             run_acquisition(station, writers)
         finally:

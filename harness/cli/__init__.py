@@ -31,12 +31,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from harness.cli import accept, check, fit, layout, plan, scan, simulate, station
+    from harness.cli import accept, check, fit, keys, layout, plan, scan, simulate, station
 
     parser = _Parser(prog="harness", description=_DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (accept, fit, layout, plan, scan, simulate, check, station):
+    for module in (accept, fit, layout, plan, scan, simulate, check, station, keys):
         module.register(sub)
     return parser
 

@@ -63,31 +63,49 @@ def register(sub: Any) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="pytest's per-test output")
     p.set_defaults(func=run_accept)
 
-    v = sub.add_parser("verify", help="check the seals of passports",
-                       description="Check each passport's seal (and HMAC with the station "
-                                   "key) and its schema. Exit 0 all hold, 1 any altered, 2 any "
+    v = sub.add_parser("verify", help="check the signatures of passports, journals and lots",
+                       description="Check passports, journals or whole lot folders: the "
+                                   "signature under a trusted public key, unit and lot against "
+                                   "the file name and folder, the verdict against the checks, "
+                                   "the spec hash against the spec text; for a journal its "
+                                   "chain and means; for a lot its manifest of attempts. One "
+                                   "line per file. Exit 0 all hold, 1 any check fails, 2 any "
                                    "unreadable.")
-    v.add_argument("passports", nargs="+", type=Path, metavar="PASSPORT",
-                   help="a <unit>.passport.json")
-    v.add_argument("--key-file", type=Path, help="station HMAC key (else HARNESS_STATION_KEY)")
+    v.add_argument("paths", nargs="+", type=Path, metavar="PATH",
+                   help="a passport, a journal or a lot folder")
+    v.add_argument("--trusted-keys", type=Path, metavar="KEYS",
+                   help="a public key file (.pub.json) or a folder of them (else "
+                        "HARNESS_TRUSTED_KEYS); a simulated reports root trusts its own "
+                        "simulated key")
     v.set_defaults(func=run_verify)
 
     r = sub.add_parser("replay", help="recompute a passport from its journal alone",
-                       description="Verify a journal's hash chain and recompute its passport "
-                                   "from the journal alone: the same numbers as the "
-                                   "acceptance. Prints it, or writes it sealed with -o.")
+                       description="Verify a journal (as harness verify does) and recompute "
+                                   "its passport from the journal alone: the same numbers as "
+                                   "the acceptance. Prints it (unsigned without a key), or "
+                                   "writes it signed with -o, only with the key of the station "
+                                   "that signed the journal, never over an existing file. "
+                                   "Exit 0 done, 1 the journal does not verify, 2 unreadable "
+                                   "or a usage error.")
     r.add_argument("journal", type=Path, metavar="JOURNAL", help="a <unit>.journal.jsonl")
-    r.add_argument("-o", "--output", type=Path, help="write the (sealed) passport here")
-    r.add_argument("--key-file", type=Path, help="station HMAC key (else HARNESS_STATION_KEY)")
+    r.add_argument("-o", "--output", type=Path, help="write the signed passport here (a new "
+                                                     "file)")
+    r.add_argument("--key-file", type=Path, help="the station's private key (a simulated "
+                                                 "journal: its reports root's simulated key)")
+    r.add_argument("--trusted-keys", type=Path, metavar="KEYS",
+                   help="public keys the journal's signature must verify under (else "
+                        "HARNESS_TRUSTED_KEYS)")
     r.set_defaults(func=run_replay)
 
     h = sub.add_parser("report", help="HTML report of a passport, or a lot summary of several",
                        description="Render a unit page from one passport, or a lot summary "
-                                   "from several. A passport whose seal does not hold gets a "
-                                   "banner and exit 1.")
+                                   "from several. A passport that does not verify (as harness "
+                                   "verify does) gets a banner and exit 1.")
     h.add_argument("passports", nargs="+", type=Path, metavar="PASSPORT",
                    help="one passport: a unit page; several: the lot page")
     h.add_argument("-o", "--output", type=Path, required=True, help="HTML file to write")
+    h.add_argument("--trusted-keys", type=Path, metavar="KEYS",
+                   help="public keys to verify with (else HARNESS_TRUSTED_KEYS)")
     h.set_defaults(func=run_report)
 
 
@@ -214,40 +232,54 @@ def _exit_code(run: Any, pytest_code: int, received: list[str]) -> int:
 
 
 def run_verify(args: argparse.Namespace) -> int:
-    from harness.station.schema import validate_passport
-    from harness.station.seal import SealState, check_file, load_key
+    from harness.station.keys import trust_from
+    from harness.station.verify import verify_paths
 
-    key = load_key(args.key_file)
+    trust = trust_from(args.trusted_keys)
     worst = 0
-    for path in args.passports:
-        result = check_file(path, key)
-        state, message = result.state, result.message
-        if state is SealState.OK:
-            problem = validate_passport(json.loads(path.read_bytes()))
-            if problem is not None:
-                state, message = SealState.UNREADABLE, f"not a valid passport: {problem}"
-        label = {SealState.OK: "ok", SealState.ALTERED: "ALTERED",
-                 SealState.UNREADABLE: "UNREADABLE"}[state]
-        print(f"{path}: {label}: {message}")
-        worst = max(worst, {SealState.OK: 0, SealState.ALTERED: 1, SealState.UNREADABLE: 2}[state])
+    for found in verify_paths(list(args.paths), trust):
+        print(found.line())
+        worst = max(worst, found.code)
     return worst
 
 
 def run_replay(args: argparse.Namespace) -> int:
     from harness.station.accept import passport_for_journal
-    from harness.station.seal import load_key, seal, write_passport
+    from harness.station.keys import load_signer, sim_key_dir, trust_from
+    from harness.station.seal import ExistsError, seal, write_passport
+    from harness.station.verify import verify_journal
 
-    key = load_key(args.key_file)  # a keyed station's replay must verify with its key
+    trust = trust_from(args.trusted_keys)
+    signer = None if args.key_file is None else load_signer(args.key_file)
     _refuse_passport(args.journal)
+    if args.output is not None and args.output.exists():
+        raise ExistsError(f"{args.output}: exists already; replay never replaces a passport")
+    found = verify_journal(args.journal, trust)
+    if found.code != 0:
+        print(f"harness replay: journal does not verify: {found.line()}", file=sys.stderr)
+        return found.code
     try:
         doc = passport_for_journal(args.journal)
     except JournalError as exc:
         raise InputError(f"journal does not verify: {exc}") from None
+    signed_by = json.loads(args.journal.read_bytes().split(b"\n", 1)[0])["signing"]["key_id"]
+    if signer is None and found.simulated:  # the simulated station's own key, beside its lot
+        root = args.journal.resolve().parent.parent
+        private = sim_key_dir(root) / "sim.key"
+        if private.exists():
+            signer = load_signer(private, simulated=True)
+    if signer is not None and signer.key_id != signed_by:
+        raise InputError(f"--key-file: key {signer.key_id}, but the journal was signed by "
+                         f"{signed_by}: a passport is signed only by the station that measured "
+                         "the unit")
     if args.output is not None:
-        write_passport(args.output, doc, key)
+        if signer is None:
+            raise InputError("-o: needs --key-file, the key of the station that signed the "
+                             "journal (an unsigned passport never verifies)")
+        write_passport(args.output, doc, signer)
         print(f"{args.output}: {doc['verdict']}")
     else:
-        sys.stdout.write(canonical_bytes(seal(doc, key)).decode("utf-8") + "\n")
+        sys.stdout.write(canonical_bytes(seal(doc, signer)).decode("utf-8") + "\n")
     return 0
 
 
@@ -263,25 +295,27 @@ def _refuse_passport(path: Path) -> None:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    """Exit 0 when every seal holds, 1 when one does not (the page is written with a banner
-    saying so), 2 for a file that is not a passport."""
+    """Exit 0 when every passport verifies, 1 when one does not (the page is written with a
+    banner saying so), 2 for a file that is not a passport."""
+    from harness.station.keys import trust_from
     from harness.station.report import lot_page, unit_page, write_text_atomic
-    from harness.station.seal import JOURNAL_NOT_PASSPORT, SealState, check_file, load_key
+    from harness.station.seal import JOURNAL_NOT_PASSPORT
+    from harness.station.verify import verify_passport
 
-    key = load_key(None)  # the HMAC is checked too where the station key is in the environment
+    trust = trust_from(args.trusted_keys)
     docs, problems = [], {}
     for path in args.passports:
-        result = check_file(path, key)
-        if result.message == JOURNAL_NOT_PASSPORT:
+        found = verify_passport(path, trust)
+        if JOURNAL_NOT_PASSPORT in found.problems:
             raise InputError(f"{path}: {JOURNAL_NOT_PASSPORT}")
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"{path}: cannot read a passport ({exc.__class__.__name__})"
                              ) from None
-        if result.state is not SealState.OK:
+        if found.code != 0:
             problems[str(doc.get("unit", path.name)) if isinstance(doc, dict) else path.name] = \
-                f"{path.name}: {result.message}"
+                f"{path.name}: {'; '.join(found.problems)}"
         docs.append(doc)
     try:
         if len(docs) == 1:
@@ -293,6 +327,5 @@ def run_report(args: argparse.Namespace) -> int:
     write_text_atomic(args.output, text)
     print(args.output)
     for why in problems.values():
-        print(f"harness report: seal does not hold: {why}", file=sys.stderr)
+        print(f"harness report: does not verify: {why}", file=sys.stderr)
     return 1 if problems else 0
-

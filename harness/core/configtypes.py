@@ -43,6 +43,9 @@ class ProductSpec:
     convergence_max_fraction: float = 0.99
     #: a run with fewer positions cannot show convergence (nor its absence): FAIL
     convergence_min_positions: int = 30
+    #: the spec file's text, whose SHA-256 ``sha256`` is (journals and passports carry it, so a
+    #: verifier recomputes the hash and the limits from it)
+    text: str = ""
 
     def convergence_limit(self, positions: int) -> int:
         """Largest acceptable ``converged_at`` for a run of ``positions`` measurements:

@@ -30,44 +30,27 @@ from typing import IO, Any
 from harness import __version__
 from harness.core.errors import InputError
 from harness.station.acquisition import AcquisitionError, ProgressFn, Station, run_acquisition
+from harness.station.attempts import UnitPaths, UnitStart, plan_plate
 from harness.station.canonical import file_sha256
 from harness.station.config import ProductSpec, check_name
 from harness.station.journal import Journal, JournalError, JournalWriter, read_journal
+from harness.station.keys import Signer
 from harness.station.lock import check_reports_dir
+from harness.station.manifest import ManifestWriter
 from harness.station.passport import build_passport
 from harness.station.seal import StorageError
 
 
-@dataclass(frozen=True)
-class UnitPaths:
-    """Where a unit's records go: ``<reports>/<lot>/<unit>.{journal.jsonl,passport.json,html}``."""
-
-    folder: Path
-    unit: str
-
-    @property
-    def journal(self) -> Path:
-        return self.folder / f"{self.unit}.journal.jsonl"
-
-    @property
-    def passport(self) -> Path:
-        return self.folder / f"{self.unit}.passport.json"
-
-    @property
-    def html(self) -> Path:
-        return self.folder / f"{self.unit}.html"
-
-
-def unit_paths(reports_dir: Path, lot: str, unit: str) -> UnitPaths:
-    """Checked paths: serial and lot match the strict pattern before anything touches the disk,
-    and the result stays inside the reports folder."""
+def unit_paths(reports_dir: Path, lot: str, unit: str, attempt: int = 1) -> UnitPaths:
+    """Checked paths of one attempt: serial and lot match the strict pattern before anything
+    touches the disk, and the result stays inside the reports folder."""
     check_name("unit serial", unit)
     check_name("lot", lot)
     root = reports_dir.resolve()
     folder = (root / lot).resolve()
     if folder.parent != root:
         raise InputError(f"lot {lot!r}: would leave the reports folder")
-    return UnitPaths(folder, unit)
+    return UnitPaths(folder, unit, attempt)
 
 
 def git_revision() -> str:
@@ -81,8 +64,10 @@ def git_revision() -> str:
     return out.stdout.strip() if out.returncode == 0 else ""
 
 
-def start_record(station: Station, unit: str, lot: str, spec: ProductSpec) -> dict[str, Any]:
-    """Everything a replay needs besides the samples: station, chain, plan, spec content."""
+def start_record(station: Station, unit: str, lot: str, spec: ProductSpec, *, attempt: int,
+                 signer: Signer) -> dict[str, Any]:
+    """Everything a replay needs besides the samples: station, chain, plan, the spec's text,
+    the attempt and the signing key's id."""
     cfg = station.config
     axes = {c.axis.name: {
         "address": c.axis.address, "data_rate_sps": c.axis.data_rate_sps, "pga": c.axis.pga,
@@ -92,15 +77,18 @@ def start_record(station: Station, unit: str, lot: str, spec: ProductSpec) -> di
     return {
         "unit": unit,
         "lot": lot,
+        "attempt": attempt,
         "station": {"id": cfg.station_id, "g_mps2": cfg.g_mps2, "g_source": cfg.g_source,
-                    "instruments": station.instruments(unit), "operator": station.operator_name},
+                    "instruments": station.instruments(unit), "operator": station.operator_name,
+                    "simulated": signer.simulated},
+        "signing": {"key_id": signer.key_id, "simulated": signer.simulated},
         "software": {"version": __version__, "git_revision": git_revision()},
         "hashes": {"station_config": cfg.sha256, "product_spec": spec.sha256},
         "plan": {"kind": cfg.plan.kind, "angles_deg": list(cfg.plan.angles_deg),
                  "samples": cfg.plan.samples, "settle_s": cfg.plan.settle_s, "runs": cfg.runs,
                  "mountings": list(cfg.mountings)},
         "axes": axes,
-        "spec": {"content": spec.content, "sha256": spec.sha256, "source": spec.source},
+        "spec": {"text": spec.text, "sha256": spec.sha256, "source": spec.source},
         "utc_ms": int(time.time() * 1000),
     }
 
@@ -116,6 +104,8 @@ class UnitOutcome:
     error: str | None = None
     #: the unit's journal could not be written (the message names the file and errno meaning)
     storage_error: str | None = None
+    #: the passport replaces the attempt's INCOMPLETE or ERROR one (a resumed attempt)
+    supersedes: bool = False
 
 
 def passport_for_journal(path: Path, *, allow_torn_tail: bool = False) -> dict[str, Any]:
@@ -246,8 +236,8 @@ class GuardedWriter(JournalWriter):
 
     RUN_RECORDS = frozenset({"run_start", "position", "run_end", "event"})
 
-    def __init__(self, path: Path, fh: IO[bytes], seq: int, prev: str) -> None:
-        super().__init__(path, fh, seq, prev)
+    def __init__(self, path: Path, fh: IO[bytes], seq: int, prev: str, signer: Signer) -> None:
+        super().__init__(path, fh, seq, prev, signer)
         self.fault: str | None = None
         self.ended = False
         self.end_status = ""
@@ -306,24 +296,24 @@ class GuardedWriter(JournalWriter):
                 self._fh.close()
 
 
-def _open_journal(station: Station, unit: str, paths: UnitPaths, lot: str, spec: ProductSpec,
-                  resume: bool, guard: InterruptGuard | None
+def _open_journal(station: Station, unit: str, start: UnitStart, lot: str, spec: ProductSpec,
+                  signer: Signer, guard: InterruptGuard | None
                   ) -> tuple[GuardedWriter, list[int]]:
-    path = paths.journal
-    if resume and path.exists():
+    path = start.paths.journal
+    if start.action == "resume":
         try:
-            writer, journal = GuardedWriter.resume(path)
+            writer, journal = GuardedWriter.resume(path, signer)
         except OSError as exc:
             raise StorageError(f"{path}: cannot reopen the journal ({_strerror(exc)})") from None
         assert isinstance(writer, GuardedWriter)
         if guard is not None:
             guard.register(writer)
-        start = journal.start
-        if start["hashes"]["station_config"] != station.config.sha256:
+        first = journal.start
+        if first["hashes"]["station_config"] != station.config.sha256:
             writer.close()
             raise InputError(f"{path}: station configuration changed since the "
                              "interrupted run; cannot resume")
-        if start["hashes"]["product_spec"] != spec.sha256:
+        if first["hashes"]["product_spec"] != spec.sha256:
             writer.close()
             raise InputError(f"{path}: product spec changed; cannot resume")
         writer.append("event", kind="resume", device="harness",
@@ -331,12 +321,12 @@ def _open_journal(station: Station, unit: str, paths: UnitPaths, lot: str, spec:
                       t_s=station.clock.now())
         writer.sync()
         return writer, journal.completed_runs()
-    if path.exists():
-        raise InputError(f"{path}: exists already; use --resume to continue it or "
-                         "another lot")
-    record = start_record(station, unit, lot, spec)
+    record = start_record(station, unit, lot, spec, attempt=start.paths.attempt, signer=signer)
     try:
-        created = GuardedWriter.create(path, record)
+        created = GuardedWriter.create(path, record, signer)
+    except FileExistsError:
+        raise InputError(f"{path}: exists already (another acceptance of this lot began it)"
+                         ) from None
     except OSError as exc:  # O_CREAT|O_EXCL refused: nothing of ours to clean up
         raise StorageError(f"{path}: cannot create the journal ({_strerror(exc)})") from None
     except StorageError:  # created, but its start record could not be written: remove it, so
@@ -349,11 +339,11 @@ def _open_journal(station: Station, unit: str, paths: UnitPaths, lot: str, spec:
     return created, []
 
 
-def _remove_stale_temp_files(folder: Path, units: Sequence[str]) -> None:
-    """Temp files of these units' passports and pages left by a killed run (the atomic writes
-    never leave a half-written passport or page, only such a temp file beside it)."""
-    for u in units:
-        for name in (f"{u}.passport.json", f"{u}.html"):
+def _remove_stale_temp_files(folder: Path, paths: Sequence[UnitPaths]) -> None:
+    """Temp files of these attempts' passports and pages left by a killed run (the atomic
+    writes never leave a half-written passport or page, only such a temp file beside it)."""
+    for p in paths:
+        for name in (p.passport.name, p.html.name):
             for tmp in folder.glob(f".{name}.*.tmp"):
                 with contextlib.suppress(OSError):
                     tmp.unlink()
@@ -392,40 +382,59 @@ def _storage_passport(path: Path, fault: str, t_s: float) -> dict[str, Any]:
 
 
 def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: str,
-              reports_dir: Path, *, resume: bool = False, progress: ProgressFn | None = None,
+              reports_dir: Path, *, signer: Signer, resume: bool = False,
+              progress: ProgressFn | None = None,
               guard: InterruptGuard | None = None) -> list[UnitOutcome]:
     """Acquire every unit of the plate and compute its passport from its journal.
 
-    A storage fault while opening the journals raises :class:`StorageError`; during the
-    acquisition it stops the acquisition (stage stopped, the other journals ended "error") and
-    the faulted unit's outcome carries ``storage_error``. ``guard`` is told when the acquisition
-    is over, and holds interrupts back while a journal record is being written.
+    Each unit gets a new attempt, or with ``resume`` continues its interrupted one; a journal
+    that ended complete without a passport (killed while sealing) is not acquired again, only
+    its passport computed. A storage fault while opening the journals raises
+    :class:`StorageError`; during the acquisition it stops the acquisition (stage stopped, the
+    other journals ended "error") and the faulted unit's outcome carries ``storage_error``.
+    ``guard`` is told when the acquisition is over, and holds interrupts back while a journal
+    record is being written.
     """
-    paths = {u: unit_paths(reports_dir, lot, u) for u in units}
     check_reports_dir(reports_dir)
-    folder = next(iter(paths.values())).folder
+    folder = unit_paths(reports_dir, lot, units[0]).folder
     try:
         folder.mkdir(exist_ok=True)
     except OSError as exc:
         raise StorageError(f"{folder}: cannot create the lot folder ({_strerror(exc)})") from None
+    starts = plan_plate(folder, lot, units, resume)
+    paths = {u: starts[u].paths for u in units}
+    manifest = ManifestWriter(folder, signer)
     writers: dict[str, GuardedWriter] = {}
     completed: dict[str, list[int]] = {}
     try:
         for u in units:
-            writers[u], completed[u] = _open_journal(station, u, paths[u], lot, spec, resume,
+            if starts[u].action == "seal":
+                continue
+            writers[u], completed[u] = _open_journal(station, u, starts[u], lot, spec, signer,
                                                      guard)
+            if starts[u].action == "new":
+                manifest.append("started", unit=u, attempt=paths[u].attempt,
+                                journal=paths[u].journal.name)
+    except OSError as exc:
+        for w in writers.values():
+            w.close()
+        if guard is not None:
+            guard.acquisition_over()
+        raise StorageError(f"{folder}: cannot write the lot manifest ({_strerror(exc)})"
+                           ) from None
     except BaseException:
         for w in writers.values():
             w.close()
         if guard is not None:
             guard.acquisition_over()
         raise
-    for u in units:
-        writers[u].skip_runs = frozenset(completed[u])
-    _remove_stale_temp_files(folder, units)
+    for u, w in writers.items():
+        w.skip_runs = frozenset(completed[u])
+    _remove_stale_temp_files(folder, list(paths.values()))
     status, error = "complete", None
     try:
-        run_acquisition(station, writers, completed_runs=completed, progress=progress)
+        if writers:
+            run_acquisition(station, writers, completed_runs=completed, progress=progress)
     except AcquisitionError as exc:
         status, error = exc.status, str(exc)
     except StorageError as exc:  # a journal failed while the acquisition ended after a fault
@@ -448,11 +457,17 @@ def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: st
                  error or "interrupted")
     outcomes = []
     for u in units:
+        if u not in writers:  # sealed from its complete journal
+            doc = passport_for_journal(paths[u].journal)
+            outcomes.append(UnitOutcome(u, paths[u], doc, "complete"))
+            continue
         fault = writers[u].fault
         if fault is not None:
             doc = _storage_passport(paths[u].journal, fault, station.clock.now())
-            outcomes.append(UnitOutcome(u, paths[u], doc, "error", fault, storage_error=fault))
+            outcomes.append(UnitOutcome(u, paths[u], doc, "error", fault, storage_error=fault,
+                                        supersedes=starts[u].supersedes))
             continue
         doc = passport_for_journal(paths[u].journal)
-        outcomes.append(UnitOutcome(u, paths[u], doc, status, error))
+        outcomes.append(UnitOutcome(u, paths[u], doc, status, error,
+                                    supersedes=starts[u].supersedes))
     return outcomes

@@ -9,7 +9,6 @@ Operator, a Clock); which drivers stand behind them is the registry's business.
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -20,7 +19,7 @@ from drivers.errors import DeviceError, OperatorAbort
 from harness.core.errors import HarnessError
 from harness.core.stationtime import REMOUNT_S, position_times_s
 from harness.station.config import AxisConfig, StationConfig
-from harness.station.journal import JournalWriter
+from harness.station.journal import JournalWriter, channel_stats
 
 ReadParallel = Callable[[Sequence[Channel], int], list[Samples]]
 
@@ -111,10 +110,8 @@ ProgressFn = Callable[[Progress], None]
 
 
 def _samples_record(s: Samples) -> dict[str, Any]:
-    n = len(s.codes)
-    mean = sum(s.codes) / n
-    var = sum((c - mean) ** 2 for c in s.codes) / (n - 1) if n > 1 else 0.0
-    return {"codes": list(s.codes), "mean": mean, "std": math.sqrt(var), "n": n,
+    mean, std = channel_stats(s.codes)
+    return {"codes": list(s.codes), "mean": mean, "std": std, "n": len(s.codes),
             "saturated": s.saturated, "t_first_s": s.t_first_s, "t_last_s": s.t_last_s}
 
 

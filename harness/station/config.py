@@ -6,6 +6,7 @@ errors, never ignored, so a typo cannot silently fall back to a default.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import tomllib
@@ -196,7 +197,21 @@ def parse_product_spec(data: Mapping[str, Any], source: str, digest: str) -> Pro
 
 def load_product_spec(path: Path) -> ProductSpec:
     data, raw = _load_toml(path, "product spec")
-    return parse_product_spec(data, str(path), sha256_hex(raw))
+    spec = parse_product_spec(data, str(path), sha256_hex(raw))
+    try:
+        return dataclasses.replace(spec, text=raw.decode("utf-8"))
+    except UnicodeDecodeError:  # _load_toml refused it already
+        raise InputError(f"{path}: not UTF-8 text") from None
+
+
+def spec_from_text(text: str, source: str) -> ProductSpec:
+    """The spec whose file text is ``text``; its hash recomputed from the text."""
+    try:
+        data = tomllib.loads(text)
+    except ValueError as exc:
+        raise InputError(f"{source}: not valid TOML ({exc})") from None
+    raw = text.encode("utf-8")
+    return dataclasses.replace(parse_product_spec(data, source, sha256_hex(raw)), text=text)
 
 
 # ---------------------------------------------------------------------------------------------

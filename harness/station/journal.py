@@ -1,38 +1,70 @@
-"""The per-unit acquisition journal: JSONL, one record per line, hash-chained, fsynced.
+"""The per-unit acquisition journal: JSONL, one record per line, hash-chained, signed, fsynced.
 
 Every line is canonical JSON carrying ``seq`` (0, 1, 2, …) and ``prev`` (SHA-256 of the
 previous line's bytes; 64 zeros on the first line), so a truncated, reordered or edited
 journal is detected at the first line where the chain or the schema breaks. The first record
-is ``start`` (station, unit, software, config hashes); the last of a finished run is ``end``.
-A journal without an ``end`` record is an interrupted run (killed); one whose last ``end`` says
-"aborted" or "error" may be continued: a ``resume`` event follows it, then the missing runs.
+is ``start`` (station, unit, attempt, software, config hashes, the product spec's text, the
+signing key's id); the last of a finished run is ``end``. A journal without an ``end`` record is
+an interrupted run (killed); one whose last ``end`` says "aborted" or "error" may be continued:
+a ``resume`` event follows it, then the missing runs.
+
+Before every fsync the writer appends a ``sig`` record: the station's Ed25519 signature of the
+chain head (the hash of the line before it), which covers every record so far. A record is
+durable only after its fsync, so none is ever durable unsigned; the records after the last
+``sig`` of a killed run are dropped by ``--resume``. Which key signed and whether the reader
+trusts it is :mod:`harness.station.verify`'s; here each ``sig`` record's form is checked.
+
+A position's channel records keep the raw ADC codes; their ``mean`` and ``std`` must be the
+ones :func:`channel_stats` computes from the codes, or the journal does not verify.
+
+A journal is written by one process at a time: the writer holds an exclusive ``flock`` on the
+file itself, whatever the station lock says.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import math
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from harness.core.errors import HarnessError
 from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.keys import Signer
 
 GENESIS = "0" * 64
 
 #: Record types and the fields each must carry (beyond ``type``, ``seq``, ``prev``).
 RECORD_FIELDS: dict[str, frozenset[str]] = {
-    "start": frozenset({"unit", "lot", "station", "software", "hashes", "plan", "axes",
-                        "utc_ms"}),
+    "start": frozenset({"unit", "lot", "attempt", "station", "software", "hashes", "plan",
+                        "axes", "spec", "signing", "utc_ms"}),
     "run_start": frozenset({"run", "mounting", "t_s"}),
     "position": frozenset({"run", "index", "commanded_deg", "readback_deg", "t_s",
                            "channels"}),
     "event": frozenset({"kind", "device", "message", "t_s"}),
     "run_end": frozenset({"run", "t_s"}),
     "end": frozenset({"status", "t_s", "utc_ms"}),
+    "sig": frozenset({"key_id", "signature"}),
 }
+JOURNAL_DOMAIN = b"accel-passport/journal/1\n"
+
+
+def head_message(head: str) -> bytes:
+    """What a ``sig`` record signs: the chain head, the SHA-256 hex of the line before it."""
+    return JOURNAL_DOMAIN + head.encode("ascii")
+
+
+def channel_stats(codes: Sequence[int | float]) -> tuple[float, float]:
+    """Mean and sample standard deviation of one position's codes, as the journal records
+    them (the same arithmetic, so a recomputation is bit-identical)."""
+    n = len(codes)
+    mean = sum(codes) / n
+    var = sum((c - mean) ** 2 for c in codes) / (n - 1) if n > 1 else 0.0
+    return mean, math.sqrt(var)
 END_STATUSES = frozenset({"complete", "aborted", "error"})
 
 
@@ -45,12 +77,33 @@ class JournalError(HarnessError):
 
 
 @dataclass(frozen=True)
+class Signature:
+    """One ``sig`` record: the chain head it signs and how many records it covers."""
+
+    line: int
+    head: str
+    key_id: str
+    signature: str
+    covers: int
+
+
+@dataclass(frozen=True)
 class Journal:
-    """A verified journal's records (each a dict without ``seq``/``prev``) and its state."""
+    """A journal's records (each a dict without ``seq``/``prev``, ``sig`` records apart) and its
+    state. Its chain, schema and means hold; its signatures are checked by
+    :func:`harness.station.verify.verify_journal`."""
 
     path: str
     records: tuple[dict[str, Any], ...]
     last_hash: str
+    signatures: tuple[Signature, ...] = ()
+    #: byte length of the journal up to its last ``sig`` line (what ``--resume`` keeps)
+    signed_bytes: int = 0
+
+    @property
+    def unsigned(self) -> int:
+        """Records after the last signature (none in a journal that was synced last)."""
+        return len(self.records) - (self.signatures[-1].covers if self.signatures else 0)
 
     @property
     def start(self) -> dict[str, Any]:
@@ -88,12 +141,30 @@ def _check_record(path: str, line: int, rec: Any, seq: int, prev: str) -> None:
         raise JournalError(path, line, "a second 'start' record")
     if kind == "end" and (not isinstance(rec["status"], str) or rec["status"] not in END_STATUSES):
         raise JournalError(path, line, f"end status {rec['status']!r}")
+    if kind == "position":
+        _check_means(path, line, rec["channels"])
+
+
+def _check_means(path: str, line: int, channels: Any) -> None:
+    if not isinstance(channels, dict):
+        raise JournalError(path, line, "channels: expected an object")
+    for name, ch in channels.items():
+        codes = ch.get("codes") if isinstance(ch, dict) else None
+        if not isinstance(codes, list) or not codes or not all(
+                type(c) in (int, float) for c in codes):
+            raise JournalError(path, line, f"channel {name}: codes: expected a list of numbers")
+        if ch.get("n") != len(codes) or type(ch.get("n")) is not int:
+            raise JournalError(path, line, f"channel {name}: n does not match its codes")
+        mean, std = channel_stats(codes)
+        if ch.get("mean") != mean or ch.get("std") != std:
+            raise JournalError(path, line, f"channel {name}: mean or std does not match its "
+                               "codes (edited?)")
 
 
 def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
-    """Read and verify a journal. ``allow_torn_tail`` accepts a last line cut short by a crash
+    """Read and check a journal. ``allow_torn_tail`` accepts a last line cut short by a crash
     (no newline, not JSON) and drops it — the state ``--resume`` starts from; anything else
-    that fails verification raises JournalError naming the first bad line."""
+    that fails raises JournalError naming the first bad line."""
     name = str(path)
     try:
         data = path.read_bytes()
@@ -101,27 +172,43 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
         raise JournalError(name, 0, "no such file") from None
     except OSError as exc:
         raise JournalError(name, 0, f"cannot read ({exc.strerror})") from None
+    return parse_journal(name, data, allow_torn_tail=allow_torn_tail)
+
+
+def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> Journal:
+    """:func:`read_journal` of bytes already read (``name`` for messages)."""
     lines = data.split(b"\n")
     torn = lines[-1] != b""  # checked after the whole lines: the first bad line is named
     body = lines[:-1]
     records: list[dict[str, Any]] = []
+    signatures: list[Signature] = []
     prev = GENESIS
     ended: str | None = None
+    offset = signed_bytes = 0
     for i, raw in enumerate(body, start=1):
-        if ended == "complete":
-            raise JournalError(name, i, "records after the 'end' record of a complete run")
+        offset += len(raw) + 1
         try:
             rec = json.loads(raw.decode("utf-8"))
         except (ValueError, RecursionError) as exc:  # also over-long integers, deep nesting
             raise JournalError(name, i, f"not JSON ({exc.__class__.__name__})") from None
-        _check_record(name, i, rec, len(records), prev)
+        _check_record(name, i, rec, len(records) + len(signatures), prev)
         try:
             canonical = canonical_bytes(rec)
         except ValueError:  # NaN or Infinity: json.loads takes them, JSON has none
             canonical = b""
         if canonical != raw:
             raise JournalError(name, i, "not in canonical form (edited?)")
+        if rec["type"] == "sig":
+            if i == 1 or not isinstance(rec["key_id"], str) or \
+                    not isinstance(rec["signature"], str):
+                raise JournalError(name, i, "malformed 'sig' record")
+            signatures.append(Signature(i, prev, rec["key_id"], rec["signature"], len(records)))
+            signed_bytes = offset
+            prev = sha256_hex(raw)
+            continue
         if ended and not (rec["type"] == "event" and rec.get("kind") == "resume"):
+            if ended == "complete":
+                raise JournalError(name, i, "records after the 'end' record of a complete run")
             raise JournalError(name, i, "after an aborted run only a 'resume' event may follow")
         prev = sha256_hex(raw)
         ended = rec["status"] if rec["type"] == "end" else None
@@ -132,44 +219,75 @@ def read_journal(path: Path, *, allow_torn_tail: bool = False) -> Journal:
         raise JournalError(name, 1, "empty journal")
     if torn and ended == "complete":
         raise JournalError(name, len(lines), "bytes after the 'end' record of a complete run")
-    return Journal(name, tuple(records), prev)
+    return Journal(name, tuple(records), prev, tuple(signatures), signed_bytes)
+
+
+class JournalBusy(HarnessError):
+    """Another process holds the journal open for writing."""
+
+
+def _lock(fd: int, path: Path) -> None:
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise JournalBusy(f"{path}: being written by another process (an acceptance or "
+                          "--resume of this lot is running); wait for it to end") from None
 
 
 class JournalWriter:
-    """Appends hash-chained records; :meth:`sync` flushes and fsyncs (called per position)."""
+    """Appends hash-chained records; :meth:`sync` signs the chain head, flushes and fsyncs
+    (called per position). Holds an exclusive lock on the file until :meth:`close`."""
 
-    def __init__(self, path: Path, fh: IO[bytes], seq: int, prev: str) -> None:
+    def __init__(self, path: Path, fh: IO[bytes], seq: int, prev: str, signer: Signer) -> None:
         self.path = path
         self._fh = fh
         self._seq = seq
         self._prev = prev
+        self._signer = signer
+        self._unsigned = False
 
     @classmethod
-    def create(cls, path: Path, start: Mapping[str, Any]) -> JournalWriter:
+    def create(cls, path: Path, start: Mapping[str, Any], signer: Signer) -> JournalWriter:
         """A new journal (refuses to overwrite an existing one) beginning with ``start``."""
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
-        writer = cls(path, os.fdopen(fd, "ab"), 0, GENESIS)
+        _lock(fd, path)
+        writer = cls(path, os.fdopen(fd, "ab"), 0, GENESIS, signer)
         writer.append("start", **start)
         writer.sync()
         _fsync_dir(path.parent)
         return writer
 
     @classmethod
-    def resume(cls, path: Path) -> tuple[JournalWriter, Journal]:
-        """Reopen an interrupted journal for appending, cutting a torn last line."""
-        journal = read_journal(path, allow_torn_tail=True)
-        if journal.end is not None and journal.end["status"] == "complete":
-            raise JournalError(str(path), len(journal.records),
-                               "the run is complete; nothing to resume")
-        data = path.read_bytes()
-        keep = data.rfind(b"\n") + 1
-        if keep != len(data):
-            with open(path, "r+b") as fh:
-                fh.truncate(keep)
+    def resume(cls, path: Path, signer: Signer) -> tuple[JournalWriter, Journal]:
+        """Reopen an interrupted journal for appending: what follows its last signature (a torn
+        line, records a kill left unsigned) is cut, and only this journal's own key may sign
+        its continuation."""
+        fd = os.open(path, os.O_RDWR | os.O_APPEND)
+        _lock(fd, path)
+        fh = os.fdopen(fd, "r+b")
+        try:
+            data = fh.read()
+            journal = parse_journal(str(path), data, allow_torn_tail=True)
+            if journal.signed_bytes != len(data):
+                journal = parse_journal(str(path), data[:journal.signed_bytes])
+            key_id = journal.start.get("signing", {}).get("key_id")
+            if key_id != signer.key_id:
+                raise JournalError(str(path), 1, f"signed by key {key_id}; this station signs "
+                                   f"with {signer.key_id}: only the station that began a "
+                                   "journal continues it")
+            if journal.end is not None and journal.end["status"] == "complete":
+                raise JournalError(str(path), len(journal.records),
+                                   "the run is complete; nothing to resume")
+            if journal.signed_bytes != len(data):
+                fh.truncate(journal.signed_bytes)
                 fh.flush()
                 os.fsync(fh.fileno())
-        fh2 = open(path, "ab")  # noqa: SIM115 - owned by the writer until close()
-        return cls(path, fh2, len(journal.records), journal.last_hash), journal
+        except BaseException:
+            fh.close()
+            raise
+        seq = len(journal.records) + len(journal.signatures)
+        return cls(path, fh, seq, journal.last_hash, signer), journal
 
     def append(self, record_type: str, /, **fields: Any) -> None:
         rec = {"type": record_type, "seq": self._seq, "prev": self._prev, **fields}
@@ -177,8 +295,14 @@ class JournalWriter:
         self._fh.write(raw + b"\n")
         self._seq += 1
         self._prev = sha256_hex(raw)
+        self._unsigned = True
 
     def sync(self) -> None:
+        if self._unsigned:  # signed before the fsync: no record is durable unsigned
+            signature = self._signer.sign(head_message(self._prev))
+            self._unsigned = False
+            self.append("sig", key_id=self._signer.key_id, signature=signature)
+            self._unsigned = False
         # fdatasync also writes the size of the grown file, all a reader needs; it skips the
         # time stamps that fsync would flush too
         self._fh.flush()
@@ -187,7 +311,7 @@ class JournalWriter:
     def close(self) -> None:
         if not self._fh.closed:
             self.sync()
-            self._fh.close()
+            self._fh.close()  # and with it the lock
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -13,7 +13,7 @@ import numpy as np
 from harness import __version__
 from harness.core.analysis import AxisAnalysis, FitOptions, RunData, analyze_axis
 from harness.core.errors import HarnessError
-from harness.station.config import ProductSpec, parse_product_spec
+from harness.station.config import ProductSpec, spec_from_text
 from harness.station.decision import (
     Check,
     RunCompleteness,
@@ -22,9 +22,9 @@ from harness.station.decision import (
     completeness_checks,
     leave_one_out,
 )
-from harness.station.journal import Journal
+from harness.station.journal import Journal, JournalError
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "2.0"
 VERDICTS = ("PASS", "FAIL", "ERROR", "INCOMPLETE")
 #: A read-back angle further than this from the commanded one marks the position off target.
 ON_TARGET_TOLERANCE_DEG = 0.05
@@ -85,8 +85,46 @@ def axis_data(journal: Journal) -> dict[str, AxisData]:
 
 
 def spec_from_journal(journal: Journal) -> ProductSpec:
-    spec = journal.start["spec"]
-    return parse_product_spec(spec["content"], "journal spec", spec["sha256"])
+    """The product spec parsed from the journal's copy of its text, the hash recomputed: a
+    journal whose text and hashes disagree does not yield a passport."""
+    start = journal.start
+    text = start["spec"].get("text")
+    if not isinstance(text, str):
+        raise JournalError(journal.path, 1, "the start record has no product spec text")
+    try:
+        spec = spec_from_text(text, "the journal's product spec")
+    except HarnessError as exc:
+        raise JournalError(journal.path, 1, str(exc)) from None
+    if spec.sha256 != start["hashes"].get("product_spec") or \
+            spec.sha256 != start["spec"].get("sha256"):
+        raise JournalError(journal.path, 1, "the product spec's text does not match its hash "
+                           "(edited limits?)")
+    return spec
+
+
+def verdict_from_checks(doc: Mapping[str, Any]) -> str | None:
+    """What a sealed passport's own checks allow its verdict to be; None when consistent. A
+    PASS needs every axis fitted and every check passed; a FAIL a failed check or an axis
+    the fit refused; ERROR and INCOMPLETE claim nothing about the unit."""
+    verdict = doc.get("verdict")
+    if verdict not in ("PASS", "FAIL"):
+        return None
+    axes = doc.get("axes")
+    if not isinstance(axes, dict) or not axes:
+        return f"verdict {verdict} without axes"
+    failed = [f"{name}:{c.get('name')}" for name, ax in axes.items()
+              for c in (ax.get("checks") or [])
+              if isinstance(c, dict) and c.get("verdict") != "pass"]
+    unfitted = [name for name, ax in axes.items() if "compensation" not in ax]
+    if verdict == "PASS" and failed:
+        return f"verdict PASS contradicts failed check {failed[0]}"
+    if verdict == "PASS" and unfitted:
+        return f"verdict PASS, but axis {unfitted[0]} has no fit"
+    if verdict == "PASS" and any(not ax.get("checks") for ax in axes.values()):
+        return "verdict PASS, but an axis has no checks"
+    if verdict == "FAIL" and not failed and not unfitted:
+        return "verdict FAIL, but every check passed"
+    return None
 
 
 def _verdict(journal: Journal, checks: Sequence[Check], error: str | None) -> tuple[str, str]:
@@ -147,6 +185,7 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
         "schema_version": SCHEMA_VERSION,
         "unit": start["unit"],
         "lot": start["lot"],
+        "attempt": start["attempt"],
         "product": spec.product,
         "verdict": verdict,
         "verdict_reason": reason,
@@ -157,9 +196,10 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
             "g_source": start["station"]["g_source"],
             "instruments": start["station"]["instruments"],
             "operator": start["station"]["operator"],
+            "simulated": bool(start["station"].get("simulated", False)),
         },
         "plan": start["plan"],
-        "spec": spec.to_dict(),
+        "spec": {**spec.to_dict(), "text": spec.text},
         "events": events,
         "traceability": {
             "software_version": start["software"]["version"],

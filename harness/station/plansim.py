@@ -26,6 +26,7 @@ from harness.station.build import build_station
 from harness.station.canonical import canonical_bytes, sha256_hex
 from harness.station.config import ProductSpec, StationConfig, parse_station
 from harness.station.journal import read_journal
+from harness.station.keys import sim_signer
 
 SIM_STAGE_DRIVERS = ("zaber-ascii", "smc100", "cia402", "manual")
 #: (VDD, sensitivity, PGA) of the built-in simulated units' axes
@@ -102,7 +103,8 @@ def simulate(cfg: StationConfig, spec: ProductSpec, proposal: Proposal, *, seed:
             station = build_station(sim_cfg, serials, operator=sim.operator,
                                     operator_name="simulated operator", sim=sim)
             try:
-                outcomes = run_plate(station, spec, serials, LOT, root)
+                outcomes = run_plate(station, spec, serials, LOT, root,
+                                     signer=sim_signer(root))
             finally:
                 station.close()
             ends = []

@@ -32,7 +32,7 @@ from harness.station.config import (
     load_station,
     parse_plan,
 )
-from harness.station.seal import load_key
+from harness.station.keys import Signer, load_signer
 
 _T = TypeVar("_T")
 #: The simulated station's product spec, package data of ``harness`` (beside this package).
@@ -104,8 +104,9 @@ class Acceptance:
     sim_seed: int
     #: plate indexes (0-based) of the ``--sim-faulty-unit`` units
     sim_faulty: tuple[int, ...]
-    #: the station HMAC key, None when the station has none (never shown)
-    key: bytes | None = field(repr=False)
+    #: the real station's signing key (None on the simulated station, which signs with the key
+    #: of its reports root, made on first use); never shown
+    signer: Signer | None = field(repr=False)
 
 
 @dataclass(frozen=True)
@@ -211,20 +212,19 @@ def _faults(req: AcceptRequest, stage: str, runs: int, positions: int, plan: str
 
 
 def _lot(req: AcceptRequest, reports: Path, units: Sequence[str]) -> None:
-    """A new lot must not hold these units' journals; a resumed one must hold one of them."""
+    """What the acceptance does with each unit in the lot (a new attempt, a resume, a sealing
+    of a complete journal) must be possible; InputError naming the command otherwise."""
     if req.lot is None:
         if req.resume:
             raise InputError("--resume: expected --lot NAME, the lot to continue")
         return
+    from harness.station.attempts import plan_plate
+
     folder = reports / req.lot
-    found = [u for u in units if (folder / f"{u}.journal.jsonl").exists()]
-    if req.resume and not found:
-        where = "does not exist" if not folder.is_dir() else \
-            f"holds no journal of {', '.join(units)}"
-        raise InputError(f"--resume: lot {req.lot} in {reports} {where}; nothing to continue")
-    if not req.resume and found:
-        raise InputError(f"--lot {req.lot}: the lot exists in {reports} with a journal of "
-                         f"{found[0]}; use --resume to continue it or another --lot")
+    if req.resume and not folder.is_dir():
+        raise InputError(f"--resume: lot {req.lot} in {reports} does not exist; nothing to "
+                         "continue")
+    plan_plate(folder, req.lot, units, req.resume)
 
 
 def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
@@ -257,7 +257,7 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
         runs_given = sim_runs()
         spec = load_product_spec(SIM_SPEC)
         reports = Path(req.reports_dir) if req.reports_dir else cwd / "reports"
-        key = load_key(None)
+        signer = None
     else:
         if req.station is None:
             raise InputError("no station: pass --sim or --station FILE")
@@ -271,7 +271,7 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
         runs_given, mountings = station.runs, station.mountings
         spec = load_product_spec(station.product_spec)
         reports = Path(req.reports_dir) if req.reports_dir else station.reports_dir
-        key = _station_key(station)
+        signer = _station_signer(station)
     runs = req.runs if req.runs is not None else runs_given
     what = f"--runs {runs}" if req.runs is not None else \
         f"{station.source if station else 'simulated station'}: runs = {runs}"
@@ -286,7 +286,7 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
     if reports.is_dir() or req.resume:  # a missing folder is the reports-folder check's
         _lot(req, reports, units)
     return Acceptance(req, units, runs, positions, reports, spec, station, plan_file, stage,
-                      req.sim_seed or 0, faulty, key)
+                      req.sim_seed or 0, faulty, signer)
 
 
 def _named(option: str, read: Callable[[], _T]) -> _T:
@@ -297,7 +297,22 @@ def _named(option: str, read: Callable[[], _T]) -> _T:
         raise InputError(f"{option}: {exc}") from None
 
 
-def _station_key(station: StationConfig) -> bytes | None:
+def _station_signer(station: StationConfig) -> Signer:
+    """The station's Ed25519 key (``key_file``): a station signs every record it writes."""
     if station.key_file is None:
-        return load_key(None)
-    return load_key(station.key_file, label=f"{station.source}: key_file {station.key_file}")
+        raise InputError(f"{station.source}: key_file: none given; a station signs its "
+                         "journals and passports (`harness keys init DIR --station-id "
+                         f"{station.station_id}` makes a key)")
+    label = f"{station.source}: key_file {station.key_file}"
+    signer = load_signer(station.key_file, label=label)
+    public = station.key_file.with_name(station.key_file.name.removesuffix(".key") + ".pub.json")
+    if public.is_file():  # the pair's public half says whose key it is
+        from harness.station.keys import read_public_key
+
+        key = read_public_key(public)
+        if key.key_id != signer.key_id:
+            raise InputError(f"{label}: does not match its public key {public.name}")
+        if key.station_id != station.station_id:
+            raise InputError(f"{label}: the key of station {key.station_id}, not of "
+                             f"{station.station_id} ({public.name})")
+    return signer

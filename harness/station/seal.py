@@ -1,76 +1,60 @@
-"""Sealing passports: SHA-256 of the canonical JSON, plus an HMAC when the station has a key;
-atomic writes (temp file in the same folder, fsync, rename, fsync of the folder).
+"""Sealing passports: a SHA-256 of the canonical JSON and an Ed25519 signature by the station
+that measured the unit; atomic writes (temp file in the same folder, fsync, rename, fsync of the
+folder).
 
-The station key comes from a file that no one but the owner may read, or from the environment
-variable ``HARNESS_STATION_KEY``; it never appears in a passport, journal, log or message.
+The seal is ``{"algorithm": "ed25519", "sha256", "key_id", "signed_utc_ms", "signature"}``:
+``sha256`` is the digest of everything but the seal (the passport's digest), and the signature
+covers the whole document with the seal minus its ``signature`` field, so the key id and the
+signing time are signed too. What a seal proves is decided by :mod:`harness.station.verify`
+against a trust store; here the seal is only made and its form checked.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import hmac
 import json
 import os
-import stat
 import tempfile
+import time
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from harness.core.errors import HarnessError, InputError
+from harness.core.errors import HarnessError
 from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.keys import ALGORITHM, Signer
 
-KEY_ENV = "HARNESS_STATION_KEY"
+PASSPORT_DOMAIN = b"accel-passport/passport/1\n"
 
 
 class StorageError(HarnessError):
     """Reports could not be written (folder missing, read-only, disk full)."""
 
 
-def load_key(path: Path | None = None, *, env: dict[str, str] | None = None,
-             label: str | None = None) -> bytes | None:
-    """The station HMAC key: from ``path`` (a regular file not readable by group or others),
-    else from the environment variable, else None. ``label`` names the key in messages (a
-    station file's ``key_file``; default "station key file PATH"). Messages never contain the
-    key."""
-    environ = os.environ if env is None else env
-    if path is not None:
-        what = label or f"station key file {path}"
-        try:
-            st = path.stat()
-        except OSError as exc:
-            raise InputError(f"{what}: cannot read ({exc.strerror})") from None
-        if not stat.S_ISREG(st.st_mode):
-            raise InputError(f"{what}: cannot read (not a regular file)")
-        if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise InputError(f"{what}: readable by others "
-                             f"(mode {stat.S_IMODE(st.st_mode):03o}); chmod 600 it")
-        try:
-            key = path.read_bytes().strip()
-        except OSError as exc:
-            raise InputError(f"{what}: cannot read ({exc.strerror})") from None
-        if len(key) < 16:
-            raise InputError(f"{what}: key shorter than 16 bytes")
-        return key
-    value = environ.get(KEY_ENV)
-    if value:
-        if len(value) < 16:
-            raise InputError(f"{KEY_ENV}: key shorter than 16 bytes")
-        return value.encode()
-    return None
+def body_of(document: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in document.items() if k != "seal"}
 
 
-def seal(document: dict[str, Any], key: bytes | None = None) -> dict[str, Any]:
-    """A copy of ``document`` with its ``seal``: SHA-256 (and HMAC-SHA-256 with ``key``) of the
-    canonical JSON of everything but the seal."""
-    body = {k: v for k, v in document.items() if k != "seal"}
-    raw = canonical_bytes(body)
-    s: dict[str, Any] = {"algorithm": "sha256", "sha256": sha256_hex(raw)}
-    if key is not None:
-        s["hmac_sha256"] = hmac.new(key, raw, hashlib.sha256).hexdigest()
-    return {**body, "seal": s}
+def signed_message(document: dict[str, Any]) -> bytes:
+    """The bytes a passport's signature covers: the document whose seal lacks ``signature``."""
+    seal_fields = {k: v for k, v in document["seal"].items() if k != "signature"}
+    return PASSPORT_DOMAIN + canonical_bytes({**body_of(document), "seal": seal_fields})
+
+
+def seal(document: dict[str, Any], signer: Signer | None, *,
+         signed_utc_ms: int | None = None) -> dict[str, Any]:
+    """A copy of ``document`` with its seal. Without a signer the seal has the digest only and
+    ``algorithm`` "none": a passport to read, never one that verifies."""
+    body = body_of(document)
+    digest = sha256_hex(canonical_bytes(body))
+    if signer is None:
+        return {**body, "seal": {"algorithm": "none", "sha256": digest}}
+    fields = {"algorithm": ALGORITHM, "sha256": digest, "key_id": signer.key_id,
+              "signed_utc_ms": signed_utc_ms if signed_utc_ms is not None
+              else int(time.time() * 1000)}
+    doc = {**body, "seal": fields}
+    return {**body, "seal": {**fields, "signature": signer.sign(signed_message(doc))}}
 
 
 class SealState(Enum):
@@ -85,63 +69,57 @@ class SealCheck:
     message: str
 
 
-def check_seal(document: Any, key: bytes | None = None) -> SealCheck:
-    """Verify a parsed passport's seal; with ``key``, the HMAC must be present and match."""
+def check_digest(document: Any) -> SealCheck:
+    """Whether a parsed passport's seal has the form of a signed seal and its digest holds
+    (the signature itself is :mod:`harness.station.verify`'s)."""
     if not isinstance(document, dict) or not isinstance(document.get("seal"), dict):
         return SealCheck(SealState.UNREADABLE, "no seal")
     s = document["seal"]
-    body = {k: v for k, v in document.items() if k != "seal"}
     try:
-        raw = canonical_bytes(body)
+        raw = canonical_bytes(body_of(document))
     except (ValueError, TypeError, RecursionError):
         return SealCheck(SealState.ALTERED, "content is not canonical JSON")
-    if s.get("algorithm") != "sha256" or not isinstance(s.get("sha256"), str):
+    if not isinstance(s.get("sha256"), str):
         return SealCheck(SealState.ALTERED, "seal has no sha256")
-    # compare bytes: compare_digest raises TypeError on str with non-ASCII characters
-    if not hmac.compare_digest(s["sha256"].encode(), sha256_hex(raw).encode()):
+    if s["sha256"] != sha256_hex(raw):
         return SealCheck(SealState.ALTERED, "sha256 does not match the content")
-    if key is not None:
-        mac = s.get("hmac_sha256")
-        if not isinstance(mac, str):
-            return SealCheck(SealState.ALTERED, "no HMAC, but the station has a key")
-        if not hmac.compare_digest(mac.encode(),
-                                   hmac.new(key, raw, hashlib.sha256).hexdigest().encode()):
-            return SealCheck(SealState.ALTERED, "HMAC does not match (resealed without the key?)")
-        return SealCheck(SealState.OK, "sha256 and HMAC hold")
-    if "hmac_sha256" in s:  # the sha256 alone anyone can recompute after an edit
-        return SealCheck(SealState.OK, f"sha256 holds; HMAC NOT checked (no key given: "
-                                       f"--key-file or {KEY_ENV})")
+    if s.get("algorithm") != ALGORITHM:
+        return SealCheck(SealState.ALTERED, "not signed (seal algorithm "
+                                            f"{str(s.get('algorithm'))[:20]!r})")
+    if not isinstance(s.get("key_id"), str) or not isinstance(s.get("signature"), str) or \
+            type(s.get("signed_utc_ms")) is not int:
+        return SealCheck(SealState.ALTERED, "seal lacks key_id, signed_utc_ms or signature")
     return SealCheck(SealState.OK, "sha256 holds")
 
 
-def check_file(path: Path, key: bytes | None = None) -> SealCheck:
-    """Read and verify a passport file. The file must be exactly the canonical form that
-    :func:`write_atomic` writes, so any byte changed anywhere is detected."""
+def read_passport_file(path: Path) -> tuple[SealCheck, Any]:
+    """Read a passport file and check its form: canonical JSON byte for byte (so any byte
+    changed anywhere is detected), a seal whose digest holds. Returns the check and the parsed
+    document (None when unreadable)."""
     try:
         data = path.read_bytes()
     except OSError as exc:
-        return SealCheck(SealState.UNREADABLE, f"cannot read ({exc.strerror})")
+        return SealCheck(SealState.UNREADABLE, f"cannot read ({exc.strerror})"), None
+    if _is_journal(data):  # a journal of one record is one JSON object
+        return SealCheck(SealState.UNREADABLE, JOURNAL_NOT_PASSPORT), None
     try:
         doc = json.loads(data.decode("utf-8"))
     except (ValueError, RecursionError):  # bad UTF-8/JSON, over-long integers, deep nesting
-        if _is_journal(data):
-            return SealCheck(SealState.UNREADABLE, JOURNAL_NOT_PASSPORT)
-        return SealCheck(SealState.UNREADABLE, "not JSON")
-    if _is_journal(data):  # a journal of one record is one JSON object
-        return SealCheck(SealState.UNREADABLE, JOURNAL_NOT_PASSPORT)
-    result = check_seal(doc, key)
-    if result.state is SealState.OK:
-        try:
-            canonical = canonical_bytes(doc)
-        except ValueError:  # NaN/Infinity inside the seal itself
-            return SealCheck(SealState.ALTERED, "seal is not canonical JSON")
-        if data != canonical + b"\n":
-            return SealCheck(SealState.ALTERED, "file differs from its canonical form")
-    return result
+        return SealCheck(SealState.UNREADABLE, "not JSON"), None
+    result = check_digest(doc)
+    if result.state is SealState.UNREADABLE:
+        return result, None
+    try:
+        canonical = canonical_bytes(doc)
+    except ValueError:  # NaN/Infinity inside the seal itself
+        return SealCheck(SealState.ALTERED, "seal is not canonical JSON"), doc
+    if result.state is SealState.OK and data != canonical + b"\n":
+        return SealCheck(SealState.ALTERED, "file differs from its canonical form"), doc
+    return result, doc
 
 
-JOURNAL_NOT_PASSPORT = ("a journal, not a passport: `harness replay JOURNAL` recomputes its "
-                        "passport")
+JOURNAL_NOT_PASSPORT = ("a journal, not a passport: `harness verify` checks it, `harness replay "
+                        "JOURNAL` recomputes its passport")
 
 
 def _is_journal(data: bytes) -> bool:
@@ -154,9 +132,14 @@ def _is_journal(data: bytes) -> bool:
     return isinstance(first, dict) and "seq" in first and "prev" in first and "type" in first
 
 
-def write_atomic(path: Path, data: bytes) -> None:
+class ExistsError(StorageError):
+    """The file to write exists already and is never replaced."""
+
+
+def write_atomic(path: Path, data: bytes, *, replace: bool = True) -> None:
     """Write ``data`` to ``path`` so that a crash leaves either the old file or the new one:
-    temp file in the same folder, fsync, rename, fsync of the folder."""
+    temp file in the same folder, fsync, rename (``replace=False``: a hard link, which refuses
+    an existing file: :class:`ExistsError`), fsync of the folder."""
     folder = path.parent
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
@@ -168,7 +151,17 @@ def write_atomic(path: Path, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        if replace:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise ExistsError(f"{path}: exists already; a sealed passport is never "
+                                  "replaced") from None
+            finally:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
         dfd = os.open(folder, os.O_RDONLY)
         try:
             os.fsync(dfd)
@@ -180,9 +173,11 @@ def write_atomic(path: Path, data: bytes) -> None:
         raise StorageError(f"{path}: cannot write ({exc.strerror})") from None
 
 
-def write_passport(path: Path, document: dict[str, Any], key: bytes | None = None
-                   ) -> dict[str, Any]:
-    """Seal and write a passport atomically; returns the sealed document."""
-    sealed = seal(document, key)
-    write_atomic(path, canonical_bytes(sealed) + b"\n")
+def write_passport(path: Path, document: dict[str, Any], signer: Signer, *,
+                   supersede: bool = False) -> dict[str, Any]:
+    """Sign and write a passport atomically. A file there is never replaced, except with
+    ``supersede``: the INCOMPLETE or ERROR passport of an attempt that ``--resume`` continued.
+    Returns the sealed document."""
+    sealed = seal(document, signer)
+    write_atomic(path, canonical_bytes(sealed) + b"\n", replace=supersede)
     return sealed

@@ -1,0 +1,287 @@
+"""What a verifier can establish about passports, journals and lot folders with public keys only.
+
+A passport is ok when every one of these holds, and each failure is named:
+
+- *form*: canonical JSON byte for byte, its digest holds, the shipped schema validates it;
+- *signature*: valid under a key of the trust store (never a key the file carries), the key's
+  station is the passport's station, the signing time lies within the key's validity, and a
+  simulated station's key vouches for simulated passports only;
+- *names*: unit, attempt and lot match the file name and the folder;
+- *verdict*: the verdict is what the passport's own checks allow (:func:`verdict_from_checks`);
+- *spec*: the SHA-256 of the embedded product spec text is the spec hash it claims, and the
+  limits it shows are that text's.
+
+A journal is ok when its chain, schema and means hold, every record is covered by a signature
+of its station's trusted key, the spec text matches its hash, and its names match. A lot
+folder is ok when its manifest's chain and signatures hold, every attempt it lists has its
+files (a passport with the digest recorded), no passport or journal is missing from it, and
+every file verifies.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.core.errors import HarnessError
+from harness.station.attempts import file_name, parse_file_name
+from harness.station.canonical import file_sha256
+from harness.station.journal import Journal, JournalError, head_message, read_journal
+from harness.station.keys import PublicKey, TrustStore, sim_trust
+from harness.station.manifest import MANIFEST_NAME, ManifestError, read_manifest, signed_bytes
+from harness.station.seal import SealState, read_passport_file, signed_message
+
+OK, FAILED, UNREADABLE = 0, 1, 2
+
+
+@dataclass
+class Finding:
+    """One file's verification: ``code`` 0 ok, 1 a check failed, 2 unreadable."""
+
+    path: Path
+    code: int = OK
+    problems: list[str] = field(default_factory=list)
+    #: what holds, for the ok line ("signed by ed25519:… (station ST-1)")
+    summary: str = ""
+    simulated: bool = False
+
+    def fail(self, what: str, code: int = FAILED) -> None:
+        self.problems.append(what)
+        self.code = max(self.code, code)
+
+    def line(self) -> str:
+        if self.code == OK:
+            return f"{self.path}: ok: {self.summary}"
+        label = "UNREADABLE" if self.code == UNREADABLE else "FAILED"
+        return f"{self.path}: {label}: {'; '.join(self.problems)}"
+
+
+def _obj(doc: Any, name: str) -> dict[str, Any]:
+    value = doc.get(name) if isinstance(doc, dict) else None
+    return value if isinstance(value, dict) else {}
+
+
+def _trust_for(path: Path, trust: TrustStore) -> TrustStore:
+    return trust.merged(sim_trust(path))
+
+
+def _key_problem(key: PublicKey | None, key_id: Any, station_id: Any, simulated: bool,
+                 t_ms: int) -> str | None:
+    if key is None:
+        return f"signature: untrusted key id {str(key_id)[:40]} (not in the trust store)"
+    if key.station_id != station_id:
+        return (f"signature: key {key.key_id} belongs to station {key.station_id}, the file "
+                f"says {str(station_id)[:40]}")
+    if key.simulated != simulated:
+        return (f"signature: key {key.key_id} is the simulated station's, the file is not "
+                "simulated" if key.simulated else
+                f"signature: key {key.key_id} is a real station's, the file says simulated")
+    valid = key.valid_at(t_ms)
+    return None if valid is None else f"signature: {valid}"
+
+
+def _names(found: Finding, path: Path, unit: Any, lot: Any, attempt: Any, kind: str) -> None:
+    parsed = parse_file_name(path.name)
+    if parsed is None or parsed.kind != kind:
+        found.fail(f"names: file name {path.name!r} is not <unit>[.attempt-N].{kind} file's")
+    elif parsed.unit != unit or parsed.attempt != attempt:
+        expected = file_name(str(unit), attempt if isinstance(attempt, int) else 1, kind)
+        found.fail(f"names: the file says unit {str(unit)[:40]} attempt {attempt}, its name "
+                   f"{path.name} (expected {expected})")
+    folder = path.resolve().parent.name
+    if folder != lot:
+        found.fail(f"names: lot {str(lot)[:40]}, but the file is in folder {folder}")
+
+
+def verify_passport(path: Path, trust: TrustStore) -> Finding:
+    from harness.station.config import spec_from_text
+    from harness.station.passport import verdict_from_checks
+    from harness.station.schema import validate_passport
+
+    found = Finding(path)
+    check, doc = read_passport_file(path)
+    if check.state is SealState.UNREADABLE:
+        found.fail(check.message, UNREADABLE)
+        return found
+    if check.state is SealState.ALTERED:
+        found.fail(f"form: {check.message}")
+        if not isinstance(doc, dict) or not isinstance(doc.get("seal"), dict):
+            return found
+    else:
+        problem = validate_passport(doc)
+        if problem is not None:
+            found.fail(f"not a valid passport: {problem}", UNREADABLE)
+            return found
+    seal = doc["seal"]
+    station = _obj(doc, "station")
+    simulated = bool(station.get("simulated", False))
+    found.simulated = simulated
+    key = _trust_for(path, trust).get(seal.get("key_id"))
+    signed_ms = seal.get("signed_utc_ms")
+    problem = _key_problem(key, seal.get("key_id"), station.get("id"), simulated,
+                           signed_ms if type(signed_ms) is int else 0)
+    if problem is None and key is not None and not key.verifies(seal.get("signature"),
+                                                                signed_message(doc)):
+        problem = f"signature: does not verify under key {key.key_id} (altered after signing)"
+    if problem is not None:
+        found.fail(problem)
+    _names(found, path, doc.get("unit"), doc.get("lot"), doc.get("attempt"), "passport")
+    wrong = verdict_from_checks(doc)
+    if wrong is not None:
+        found.fail(f"verdict: {wrong}")
+    spec = _obj(doc, "spec")
+    trace = _obj(doc, "traceability")
+    try:
+        parsed = spec_from_text(str(spec.get("text")), "the passport's product spec")
+    except HarnessError:
+        found.fail("spec: the embedded product spec text does not parse")
+    else:
+        if not (parsed.sha256 == spec.get("sha256") == trace.get("product_spec_sha256")):
+            found.fail("spec: the SHA-256 of the embedded spec text is not the spec hash the "
+                       "passport claims")
+        elif {**parsed.to_dict(), "text": parsed.text} != spec:
+            found.fail("spec: the limits shown are not those of the embedded spec text")
+    if found.code == OK and key is not None:
+        what = "simulated station" if simulated else "station"
+        found.summary = (f"{doc['verdict']}, signed by {key.key_id} ({what} {key.station_id}); "
+                         "unit, lot, verdict and spec hash hold")
+    return found
+
+
+def check_journal_signatures(journal: Journal, trust: TrustStore) -> list[str]:
+    """Problems with a journal's signatures (none: every record is signed by its station's
+    trusted key)."""
+    start = journal.start
+    signing = _obj(start, "signing")
+    key_id = signing.get("key_id")
+    station = _obj(start, "station")
+    simulated = bool(station.get("simulated", False))
+    key = trust.get(key_id)
+    utc = start.get("utc_ms")
+    problem = _key_problem(key, key_id, station.get("id"), simulated,
+                           utc if type(utc) is int else 0)
+    if problem is not None:
+        return [problem]
+    assert key is not None
+    for sig in journal.signatures:
+        if sig.key_id != key_id:
+            return [f"signature: line {sig.line} signed by key {sig.key_id[:40]}, the journal "
+                    f"by {key_id}"]
+        if not key.verifies(sig.signature, head_message(sig.head)):
+            return [f"signature: line {sig.line} does not verify under key {key.key_id} "
+                    "(records before it altered)"]
+    if not journal.signatures:
+        return ["signature: the journal has no signature"]
+    if journal.unsigned:
+        return [f"signature: the last {journal.unsigned} records are not signed (written by a "
+                "run killed before its sync; --resume drops them)"]
+    return []
+
+
+def verify_journal(path: Path, trust: TrustStore) -> Finding:
+    from harness.station.passport import spec_from_journal
+
+    found = Finding(path)
+    try:
+        journal = read_journal(path)
+    except JournalError as exc:
+        found.fail(str(exc).removeprefix(f"{path}: "), UNREADABLE if exc.line == 0 else FAILED)
+        return found
+    start = journal.start
+    for problem in check_journal_signatures(journal, _trust_for(path, trust)):
+        found.fail(problem)
+    _names(found, path, start.get("unit"), start.get("lot"), start.get("attempt"), "journal")
+    try:
+        spec_from_journal(journal)
+    except JournalError as exc:
+        found.fail(f"spec: {str(exc).split(': line 1: ', 1)[-1]}")
+    station = _obj(start, "station")
+    found.simulated = bool(station.get("simulated", False))
+    if found.code == OK:
+        end = journal.end
+        state = "interrupted" if end is None else f"ended {end['status']}"
+        what = "simulated station" if found.simulated else "station"
+        found.summary = (f"journal {state}, {len(journal.records)} records, every one signed "
+                         f"by {start['signing']['key_id']} ({what} {station.get('id')}); "
+                         "chain, means and spec hash hold")
+    return found
+
+
+def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
+    """Every passport and journal of a lot folder, and the manifest that lists them."""
+    trust = _trust_for(folder, trust)
+    mpath = folder / MANIFEST_NAME
+    found = Finding(mpath)
+    files = sorted(p for p in folder.iterdir()
+                   if (f := parse_file_name(p.name)) is not None and f.kind != "html")
+    findings = [verify_passport(p, trust) if p.name.endswith(".passport.json")
+                else verify_journal(p, trust) for p in files]
+    try:
+        manifest = read_manifest(folder)
+    except ManifestError as exc:
+        found.fail(str(exc).removeprefix(f"{mpath}: "))
+        return [*findings, found]
+    if not manifest.lines:
+        found.fail("missing: the lot has no manifest of its attempts" if files
+                   else "missing: no manifest, no passport, no journal")
+        return [*findings, found]
+    for i, line in enumerate(manifest.lines, start=1):
+        key = trust.get(line["key_id"])
+        if key is None:
+            found.fail(f"line {i}: untrusted key id {str(line['key_id'])[:40]}")
+            break
+        if not key.verifies(line.get("signature"), signed_bytes(line)):
+            found.fail(f"line {i}: signature does not verify under key {key.key_id}")
+            break
+    listed: set[str] = set()
+    for (unit, attempt), line in manifest.started().items():
+        listed.add(str(line["journal"]))
+        if not (folder / str(line["journal"])).exists():
+            found.fail(f"missing: journal {line['journal']} of {unit} attempt {attempt}")
+    sealed = manifest.sealed()
+    for (unit, attempt), line in sealed.items():  # the last seal of an attempt counts
+        name = str(line["passport"])
+        listed.add(name)
+        path = folder / name
+        if not path.exists():
+            found.fail(f"missing: passport {name} of {unit} attempt {attempt} "
+                       f"({line['verdict']})")
+        elif file_sha256(path) != line["passport_sha256"]:
+            found.fail(f"replaced: passport {name} is not the one sealed for {unit} attempt "
+                       f"{attempt}")
+    for p in files:
+        if p.name not in listed:
+            found.fail(f"unlisted: {p.name} is not in the lot's manifest")
+    if found.code == OK:
+        current = manifest.current()
+        n_attempts = len({(e["unit"], e["attempt"]) for e in manifest.lines})
+        found.summary = (f"{n_attempts} attempts of {len(current)} sealed units, every file "
+                         "present and listed, every line signed")
+    return [*findings, found]
+
+
+def verify_paths(paths: list[Path], trust: TrustStore) -> list[Finding]:
+    """Files by kind (passport, journal), folders as lot folders."""
+    out: list[Finding] = []
+    for p in paths:
+        if p.is_dir():
+            out += verify_lot(p, trust)
+        elif _looks_like_journal(p):
+            out.append(verify_journal(p, trust))
+        else:
+            out.append(verify_passport(p, trust))
+    return out
+
+
+def _looks_like_journal(path: Path) -> bool:
+    if path.name.endswith(".jsonl"):
+        return True
+    try:
+        with open(path, "rb") as fh:
+            first = fh.readline(1 << 20)
+        rec = json.loads(first.decode("utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(rec, dict) and "seq" in rec and "prev" in rec and "type" in rec
