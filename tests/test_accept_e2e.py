@@ -12,7 +12,8 @@ import pytest
 
 from harness.cli import main
 from harness.station.schema import validate_passport
-from harness.station.seal import SealState, check_file
+from harness.station.keys import TrustStore
+from harness.station.verify import verify_passport
 
 
 def accept(capsys: pytest.CaptureFixture[str], reports: Path, lot: str, *extra: str
@@ -77,12 +78,14 @@ def test_three_units_pass_verify_validate_and_replay(tmp_path: Path,
     for unit, doc in docs.items():
         assert doc["verdict"] == "PASS"
         assert validate_passport(doc) is None
-        assert check_file(folder / f"{unit}.passport.json").state is SealState.OK
+        assert verify_passport(folder / f"{unit}.passport.json", TrustStore()).code == 0
         assert (folder / f"{unit}.html").read_text().startswith("<!doctype html>")
     assert (folder / "index.html").exists()
     paths = [str(p) for p in sorted(folder.glob("*.passport.json"))]
-    assert main(["verify", *paths]) == 0
-    assert capsys.readouterr().out.count(": ok: sha256 holds") == 3
+    assert main(["verify", *paths, str(folder)]) == 0
+    out = capsys.readouterr().out
+    assert out.count(": ok: PASS, signed by ed25519:") == 6  # named, and again in the lot
+    assert "(simulated station sim)" in out and out.count(": ok: journal ended complete") == 3
     # replay recomputes the same numbers from the journal alone
     assert main(["replay", str(folder / "SIM-0002.journal.jsonl")]) == 0
     replayed = json.loads(capsys.readouterr().out)

@@ -130,7 +130,7 @@ def test_example_station_loads() -> None:
     # the relative product spec resolves against the station file's folder; absolute paths stay
     assert cfg.product_spec == PRODUCT_FILE.resolve()
     assert cfg.reports_dir == Path("/srv/harness/reports")
-    assert cfg.key_file == Path("/etc/harness/line3.key")
+    assert cfg.key_file == Path("/etc/harness/line3-table1.key")
     assert cfg.g_mps2 == pytest.approx(9.8152458, abs=1e-6)  # 55.75° N, 150 m (Somigliana)
     assert "55.75" in cfg.g_source and "150" in cfg.g_source
     assert cfg.plan.kind == "up-down" and len(cfg.plan.angles_deg) == 181

@@ -13,7 +13,7 @@ is checked for every row:
 - nothing lost: the journal verifies (hash chain), and its position records are exactly the
   positions completed before the injection point (all 364 when the run went on to the end);
 - the stage simulator's table is at rest after the acquisition ended;
-- the passport's seal holds.
+- the passport and the journal verify (signature, names, verdict, spec hash; chain, signatures, means).
 
 The rows run in two spawned worker processes (about 50 s of CPU, 70–90 s of wall time on a
 shared 2-core machine: reply timeouts are real time). The Zaber rows use the default
@@ -230,7 +230,8 @@ def run_row(row: Row) -> Outcome:
     import harness.station.build as fixture_station
     from harness.cli import main
     from harness.station.journal import JournalError, read_journal
-    from harness.station.seal import SealState, check_file
+    from harness.station.keys import TrustStore
+    from harness.station.verify import verify_journal, verify_passport
 
     # What is under test is what the journal holds when a device fails, not its durability
     # across a power cut (tests/test_journal.py covers the journal format): the fsync
@@ -267,16 +268,18 @@ def run_row(row: Row) -> Outcome:
             return Outcome(row, int(code), "none", "no passport written", False, "no journal",
                            [], "", 0, 0, [], [], [], False, wall, output=out.getvalue())
         doc = json.loads(passport.read_text())
-        seal_ok = check_file(passport).state is SealState.OK
+        seal_ok = verify_passport(passport, TrustStore()).code == 0
         journal_path = folder / "SIM-0001.journal.jsonl"
         records: list[dict[str, Any]]
         try:
             journal = read_journal(journal_path)
-            journal_ok = ""
+            checked = verify_journal(journal_path, TrustStore())
+            journal_ok = "" if checked.code == 0 else "; ".join(checked.problems)
             records = list(journal.records)
         except JournalError as exc:
             journal_ok = str(exc)
-            records = [json.loads(line) for line in journal_path.read_text().splitlines()]
+            records = [r for line in journal_path.read_text().splitlines()
+                       if (r := json.loads(line))["type"] != "sig"]
         end = records[-1] if records and records[-1]["type"] == "end" else {}
     events = doc.get("events", [])
     return Outcome(
@@ -333,7 +336,7 @@ def problems(o: Outcome) -> list[str]:
     if o.exit_code != {"PASS": 0, "FAIL": 1}.get(row.expect, 2):
         out.append(f"exit code {o.exit_code}")
     if not o.seal_ok:
-        out.append("passport seal does not hold")
+        out.append("passport does not verify")
     if o.journal_ok:
         out.append(f"journal does not verify: {o.journal_ok}")
     if "\n" in o.reason:

@@ -27,7 +27,8 @@ import pytest
 from drivers.zaber import ZaberAsciiStage
 from harness.cli import main
 from harness.station.journal import read_journal
-from harness.station.seal import SealState, check_file
+from harness.station.keys import TrustStore
+from harness.station.verify import verify_passport
 
 UNITS = ("SIM-0001", "SIM-0002")
 
@@ -67,7 +68,7 @@ def assert_no_unsealed_files(folder: Path) -> dict[str, dict[str, object]]:
     assert [p.name for p in folder.iterdir() if p.name.endswith(".tmp")] == []
     docs = {}
     for p in folder.glob("*.passport.json"):
-        assert check_file(p).state is SealState.OK, p
+        assert verify_passport(p, TrustStore()).code == 0, p
         docs[p.name.split(".")[0]] = json.loads(p.read_text())
     return docs
 
@@ -244,13 +245,17 @@ def test_a_passport_that_cannot_be_written_leaves_no_file(
     passport = folder / "SIM-0002.passport.json"
     assert exit_code == 2
     assert one_error_line(err) == (f"harness accept: {passport}: cannot write "
-                                   f"({os.strerror(code)})")
+                                   f"({os.strerror(code)}); its journal is kept: `harness accept "
+                                   "... --lot P --resume` seals it once the disk is fixed")
     assert "Traceback" not in out + err
     assert not passport.exists()
     docs = assert_no_unsealed_files(folder)
     assert list(docs) == ["SIM-0001"] and docs["SIM-0001"]["verdict"] == "PASS"
     assert "SIM-0002  ERROR" in out
-    # the journal is intact: the passport can be recomputed once the disk is fixed
+    # the journal is intact: the passport is sealed from it once the disk is fixed
     assert read_journal(folder / "SIM-0002.journal.jsonl").end["status"] == "complete"  # type: ignore[index]
-    assert main(["replay", str(folder / "SIM-0002.journal.jsonl"), "-o", str(passport)]) == 0
-    assert check_file(passport).state is SealState.OK
+    exit_code, out, err = accept(capsys, tmp_path, "P", "--runs", "2", "--unit", "SIM-0002",
+                                 "--resume")
+    assert exit_code == 0, err
+    assert verify_passport(passport, TrustStore()).code == 0
+    assert main(["verify", str(folder)]) == 0, capsys.readouterr().out

@@ -106,27 +106,11 @@ def test_a_lot_with_these_units_needs_resume_and_another_plate_may_join_it(
     lot.mkdir()
     (lot / "SIM-0002.journal.jsonl").write_text("{}\n")
     line = _refused(capsys, tmp_path, "--sim", "--lot", "L1")
-    assert "--lot L1" in line and "SIM-0002" in line and "--resume" in line
+    assert "--lot L1" in line and "SIM-0002" in line and "does not verify" in line
     assert "another --lot" in line
     # --resume on a lot that holds none of these units' journals
     line = _refused(capsys, tmp_path, "--sim", "--unit", "B1", "--lot", "L1", "--resume")
     assert "--resume" in line and "lot L1" in line and "B1" in line
-
-
-def test_a_short_key_in_the_environment_is_refused_before_the_acquisition(
-        tmp_path: Path) -> None:
-    env = {**os.environ, "HARNESS_STATION_KEY": "short"}
-    t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "harness.cli", "accept", "--sim",
-                           "--reports-dir", str(tmp_path)], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, check=False, timeout=60)
-    elapsed = time.monotonic() - t0
-    assert proc.returncode == 2
-    assert proc.stderr.splitlines() == ["harness accept: HARNESS_STATION_KEY: key shorter "
-                                        "than 16 bytes"]
-    assert proc.stdout == ""
-    assert elapsed < LIMIT_S
-    assert list(tmp_path.iterdir()) == []
 
 
 def test_the_default_reports_folder_is_not_created_for_a_usage_error(tmp_path: Path) -> None:
@@ -176,34 +160,51 @@ def _station(tmp_path: Path, *, stage: str = "manual", extra: str = "", bus: int
     return path
 
 
-def _key(tmp_path: Path, content: bytes = b"0123456789abcdef0123", mode: int = 0o600) -> Path:
+def _key(tmp_path: Path, content: bytes | None = None, mode: int = 0o600,
+         station_id: str = "t1") -> Path:
+    """The station's key as ``k.key`` (a real pair, or ``content``) beside its ``k.pub.json``."""
+    from harness.station.keys import init_keys
+
+    private, public, _ = init_keys(tmp_path / "made", station_id)
     key = tmp_path / "k.key"
-    key.write_bytes(content)
+    key.write_bytes(private.read_bytes() if content is None else content)
     key.chmod(mode)
+    (tmp_path / "k.pub.json").write_bytes(public.read_bytes())
     return key
 
 
 @pytest.mark.parametrize(("setup", "names"), [
+    ("none", ["key_file: none given", "harness keys init", "--station-id t1"]),
     ("missing", ["key_file", "k.key", "cannot read"]),
-    ("short", ["key_file", "shorter than 16 bytes"]),
+    ("garbage", ["key_file", "not an Ed25519 private key in PEM", "harness keys init"]),
     ("others", ["key_file", "readable by others", "chmod 600"]),
     ("folder", ["key_file", "not a regular file"]),
+    ("other station", ["key_file", "the key of station t2, not of t1"]),
+    ("other pair", ["key_file", "does not match its public key k.pub.json"]),
 ])
 def test_a_key_problem_is_found_before_anything_moves(
         setup: str, names: list[str], tmp_path: Path,
         capsys: pytest.CaptureFixture[str]) -> None:
-    station = _station(tmp_path)
-    if setup == "short":
-        _key(tmp_path, b"short")
+    station = _station(tmp_path, key=None if setup == "none" else "k.key")
+    if setup == "garbage":
+        _key(tmp_path, b"0123456789abcdef0123")
     elif setup == "others":
         _key(tmp_path, mode=0o644)
     elif setup == "folder":
         (tmp_path / "k.key").mkdir(mode=0o700)
+    elif setup == "other station":
+        _key(tmp_path, station_id="t2")
+    elif setup == "other pair":
+        _key(tmp_path)
+        from harness.station.keys import init_keys
+
+        _, other, _ = init_keys(tmp_path / "other", "t1")
+        (tmp_path / "k.pub.json").write_bytes(other.read_bytes())
     line = _refused(capsys, tmp_path / "reports", "--station", str(station), "--unit", "A1")
-    assert line.startswith(f"harness accept: {station}: key_file ")
+    assert line.startswith(f"harness accept: {station}: key_file")
     for name in names:
         assert name in line
-    assert "0123456789abcdef" not in line
+    assert "PRIVATE KEY" not in line
 
 
 def test_runs_are_counted_per_mounting_for_the_held_out_compensation(

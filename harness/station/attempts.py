@@ -120,8 +120,9 @@ def plan_unit(folder: Path, lot: str, unit: str, resume: bool, recorded: int = 0
     try:
         journal = read_journal(paths.journal, allow_torn_tail=True)
     except JournalError as exc:
-        raise InputError(f"{exc}; the journal does not verify, so it is neither continued nor "
-                         "sealed") from None
+        raise InputError(f"--lot {lot}: attempt {latest} of {unit}: {exc}; a journal that does "
+                         "not verify is neither continued nor sealed (`harness verify` says "
+                         "why); use another --lot") from None
     complete = bool(journal.signatures) and journal.unsigned == 0 and \
         journal.end is not None and journal.end["status"] == "complete"
     sealed = paths.passport.exists()
@@ -132,8 +133,9 @@ def plan_unit(folder: Path, lot: str, unit: str, resume: bool, recorded: int = 0
         what = "is complete but its passport was never sealed" if complete else \
             "was interrupted"
         verb = "seals it" if complete else "continues it"
-        raise InputError(f"{paths.journal}: attempt {latest} of {unit} {what}; `harness accept "
-                         f"... --lot {lot} --resume` {verb}")
+        raise InputError(f"--lot {lot}: attempt {latest} of {unit} {what} "
+                         f"({paths.journal.name}); `harness accept ... --lot {lot} --resume` "
+                         f"{verb}, or use another --lot")
     return UnitStart(paths, "seal" if complete else "resume", supersedes=sealed)
 
 
