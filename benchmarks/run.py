@@ -7,13 +7,14 @@ Usage, from the repository root::
 Runs, each in this process and in this order: ``bench_efficiency`` (estimator efficiency
 against the Cramér–Rao bound), ``bench_station`` (station time against the physical minimum),
 ``bench_accept`` (wall time of ``harness accept --sim`` with 1 and 8 units), ``bench_batch``
-(fit throughput), ``bench_planner`` (planned design against the paper's) and ``bench_csv``
-(``harness fit`` on a 1.5 M-row sweep CSV: rows/s and memory), then — full mode
-only — the test suite (``python -m pytest --sim -q -p no:cacheprovider`` in a subprocess, in
-the environment this command was started with). Each benchmark module is imported when its
-turn comes; one that is missing, fails or returns a result without its headline keys is
-recorded with its error and the others still run, but the exit status is then 1 (a failing
-test suite counts as well).
+(fit throughput), ``bench_planner`` (planned design against the paper's), ``bench_csv``
+(``harness fit`` on a 1.5 M-row sweep CSV: rows/s and memory) and ``bench_signing`` (the share
+of ``harness accept --sim`` wall time spent signing, and ``harness verify`` per unit), then —
+full mode only — the test suite (``python -m pytest --sim -q -p no:cacheprovider`` in a
+subprocess, in the environment this command was started with). Each benchmark module is
+imported when its turn comes; one that is missing, fails or returns a result without its
+headline keys is recorded with its error and the others still run, but the exit status is then
+1 (a failing test suite counts as well).
 
 Wall times on a shared machine are noisy, so the run also times a fixed reference workload —
 :data:`REFERENCE_ITERATIONS` seeded ``numpy.linalg.lstsq`` solves of a 200 × 6 system with 32
@@ -26,9 +27,10 @@ Writes ``--out`` (JSON; default ``benchmarks/results.json``) and the same name w
 (the benchmarks' Markdown tables), and prints the Markdown. The JSON holds at least:
 ``efficiency`` → design → parameter → achieved/CRB, ``station_time`` → ``overhead_ratio``,
 ``plate8_over_plate1``, ``planner`` → ``speedup_vs_paper``, ``sweep_csv`` →
-``parse_rows_per_s``, ``memory_over_file``; the full result of each benchmark
-under ``bench_<name>``; ``status`` (per benchmark: ok, error, duration); ``wall_times``;
-``reference``; ``machine``; ``durations``.
+``parse_rows_per_s``, ``memory_over_file``, ``signing`` → ``signing_fraction``,
+``verify_s_per_unit``; the full result of each benchmark under ``bench_<name>``; ``status``
+(per benchmark: ok, error, duration); ``wall_times``; ``reference``; ``machine``;
+``durations``.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ BENCHMARKS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("batch", "benchmarks.bench_batch", ("sweeps_per_s", "variants")),
     ("planner", "benchmarks.bench_planner", ("speedup_vs_paper",)),
     ("csv", "benchmarks.bench_csv", ("parse_rows_per_s", "memory_over_file")),
+    ("signing", "benchmarks.bench_signing", ("signing_fraction", "verify_s_per_unit")),
 )
 TEST_COMMAND: tuple[str, ...] = ("-m", "pytest", "--sim", "-q", "-p", "no:cacheprovider")
 REFERENCE_ITERATIONS = 20_000
@@ -182,6 +185,11 @@ def wall_times(outcomes: dict[str, Outcome], tests: dict[str, Any], ref_s: float
     if sweep_csv is not None:
         raw["csv.parse_s"] = float(sweep_csv["parse_s"])
         raw["csv.fit_wall_s"] = float(sweep_csv["fit_wall_s"])
+    signing = outcomes["signing"].result if outcomes["signing"].ok else None
+    if signing is not None:
+        for n, p in signing["plates"].items():
+            raw[f"signing.wall_s_{n}"] = float(p["wall_s"])
+            raw[f"signing.verify_s_{n}"] = float(p["verify_s"])
     if not tests.get("skipped"):
         raw["test_suite"] = float(tests["wall_s"])
     return {k: {"s": v, "ref": _ratio(v, ref_s)} for k, v in raw.items()}
@@ -198,6 +206,7 @@ def summary(outcomes: dict[str, Outcome]) -> dict[str, Any]:
     station = _headline(outcomes, "station")
     planner = _headline(outcomes, "planner")
     sweep_csv = _headline(outcomes, "csv")
+    signing = _headline(outcomes, "signing")
     station_keys = ("overhead_ratio", "overhead_ratio_worst", "plate8_over_plate1",
                     "continuous_over_single_shot", "target_overhead_ratio", "meets_overhead")
     return {
@@ -212,6 +221,10 @@ def summary(outcomes: dict[str, Outcome]) -> dict[str, Any]:
                                                      "fit_rows_per_s", "fit_memory_over_file",
                                                      "meets_rows_per_s", "meets_memory")}
                       if sweep_csv is not None else None),
+        "signing": ({k: signing.get(k) for k in ("signing_fraction", "micro_fraction",
+                                                 "micro_us_per_signature", "meets_target",
+                                                 "verify_s_per_unit")}
+                    if signing is not None else None),
     }
 
 
@@ -271,7 +284,8 @@ TITLES = {"efficiency": "Estimator efficiency (bench_efficiency)",
           "accept": "Acceptance wall time (bench_accept)",
           "batch": "Batch fit throughput (bench_batch)",
           "planner": "Planner (bench_planner)",
-          "csv": "Sweep CSV reading (bench_csv)"}
+          "csv": "Sweep CSV reading (bench_csv)",
+          "signing": "Signing and verification (bench_signing)"}
 OWN_MARKDOWN: dict[str, Callable[[dict[str, Any], float], str]] = {
     "accept": _accept_markdown, "batch": _batch_markdown}
 
