@@ -122,8 +122,9 @@ def test_hardware_fault_is_error_and_abort_incomplete(fault: str, verdict: str, 
     assert {d["verdict"] for d in docs.values()} == {verdict}
     for unit in docs:
         journal = (tmp_path / "L6" / f"{unit}.journal.jsonl").read_text().splitlines()
-        end = json.loads(journal[-1])
+        end, sig = json.loads(journal[-2]), json.loads(journal[-1])
         assert end["type"] == "end" and end["status"] in ("error", "aborted")
+        assert sig["type"] == "sig"  # the end record is signed before its fsync
 
 
 def test_transient_adc_nack_is_recovered_and_journaled(tmp_path: Path,
@@ -174,7 +175,13 @@ def test_resume_finishes_an_aborted_unit_with_the_uninterrupted_numbers(
     assert kinds.count("run_end") == 4
     assert kinds.count("run_start") == 5
     code, out = accept(capsys, tmp_path, "R1", "--sim-units", "1", "--sim-seed", "3", "--resume")
-    assert code == 2 and "complete" in out
+    assert code == 2 and "sealed PASS" in out and "nothing to resume" in out
+    # the INCOMPLETE passport was superseded, and the manifest keeps both seals
+    assert main(["verify", str(tmp_path / "R1")]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "R1" / "lot.manifest.jsonl").read_text()
+             .splitlines()]
+    assert [(x["event"], x.get("verdict")) for x in lines] == [
+        ("started", None), ("sealed", "INCOMPLETE"), ("sealed", "PASS")]
 
 
 def test_pytest_suites_records_unit_verdict_and_passport_in_junit(tmp_path: Path) -> None:

@@ -254,8 +254,9 @@ def test_a_passport_that_cannot_be_written_leaves_no_file(
     assert "SIM-0002  ERROR" in out
     # the journal is intact: the passport is sealed from it once the disk is fixed
     assert read_journal(folder / "SIM-0002.journal.jsonl").end["status"] == "complete"  # type: ignore[index]
-    exit_code, out, err = accept(capsys, tmp_path, "P", "--runs", "2", "--unit", "SIM-0002",
-                                 "--resume")
-    assert exit_code == 0, err
+    # SIM-0001 is sealed: the plate to resume is the unit left without its passport
+    exit_code = main(["accept", "--sim", "--unit", "SIM-0002", "--runs", "2", "--reports-dir",
+                      str(tmp_path), "--lot", "P", "--resume"])
+    assert exit_code == 0, capsys.readouterr()
     assert verify_passport(passport, TrustStore()).code == 0
     assert main(["verify", str(folder)]) == 0, capsys.readouterr().out

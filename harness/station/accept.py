@@ -30,7 +30,7 @@ from typing import IO, Any
 from harness import __version__
 from harness.core.errors import InputError
 from harness.station.acquisition import AcquisitionError, ProgressFn, Station, run_acquisition
-from harness.station.attempts import UnitPaths, UnitStart, plan_plate
+from harness.station.attempts import UnitPaths, UnitStart, plan_plate, reconcile_manifest
 from harness.station.canonical import file_sha256
 from harness.station.config import ProductSpec, check_name
 from harness.station.journal import Journal, JournalError, JournalWriter, read_journal
@@ -401,6 +401,11 @@ def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: st
         folder.mkdir(exist_ok=True)
     except OSError as exc:
         raise StorageError(f"{folder}: cannot create the lot folder ({_strerror(exc)})") from None
+    try:  # a kill between writing a file and its manifest line left the line out
+        reconcile_manifest(folder, units, signer)
+    except OSError as exc:
+        raise StorageError(f"{folder}: cannot write the lot manifest ({_strerror(exc)})"
+                           ) from None
     starts = plan_plate(folder, lot, units, resume)
     paths = {u: starts[u].paths for u in units}
     manifest = ManifestWriter(folder, signer)

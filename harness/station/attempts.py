@@ -16,8 +16,9 @@ from pathlib import Path
 
 from harness.core.errors import InputError
 from harness.station.config import NAME_PATTERN
-from harness.station.journal import JournalError, read_journal
-from harness.station.manifest import ManifestError, read_manifest
+from harness.station.journal import JournalError, head_message, read_journal
+from harness.station.keys import Signer
+from harness.station.manifest import ManifestError, ManifestWriter, read_manifest
 
 KINDS = {"journal": "journal.jsonl", "passport": "passport.json", "html": "html"}
 _FILE = re.compile(rf"(?P<unit>{NAME_PATTERN.pattern})(?:\.attempt-(?P<n>[1-9][0-9]{{0,5}}))?"
@@ -161,3 +162,50 @@ def plan_plate(folder: Path, lot: str, units: Sequence[str], resume: bool
         raise InputError(f"--resume: lot {lot} in {folder.parent} holds no journal of "
                          f"{', '.join(units)}; nothing to continue")
     return starts
+
+
+def reconcile_manifest(folder: Path, units: Sequence[str], signer: Signer) -> list[str]:
+    """Lines a kill left out of the lot's manifest, appended: a journal created or a passport
+    written just before the kill, whose ``started`` or ``sealed`` line never followed. Only
+    files this station's own key signed are listed (anything else stays unlisted, and
+    ``harness verify`` says so). Returns what was added, one phrase each."""
+    from harness.station.canonical import file_sha256
+    from harness.station.seal import read_passport_file, signed_message
+
+    manifest = read_manifest(folder)
+    started, sealed = manifest.started(), manifest.sealed()
+    writer = ManifestWriter(folder, signer)
+    added: list[str] = []
+    for unit in units:
+        for attempt in sorted(attempts_on_disk(folder, unit)):
+            paths = UnitPaths(folder, unit, attempt)
+            if (unit, attempt) not in started and paths.journal.exists():
+                try:
+                    journal = read_journal(paths.journal, allow_torn_tail=True)
+                except JournalError:
+                    continue
+                if journal.start.get("signing", {}).get("key_id") == signer.key_id and \
+                        journal.signatures and signer.verifies(
+                            journal.signatures[0].signature,
+                            head_message(journal.signatures[0].head)):
+                    writer.append("started", unit=unit, attempt=attempt,
+                                  journal=paths.journal.name)
+                    added.append(f"{paths.journal.name} started")
+            if not paths.passport.exists():
+                continue
+            digest = file_sha256(paths.passport)
+            line = sealed.get((unit, attempt))
+            if line is not None and line["passport_sha256"] == digest:
+                continue
+            check, doc = read_passport_file(paths.passport)
+            if doc is None or check.state.value != "ok":
+                continue
+            seal = doc["seal"]
+            if seal.get("key_id") != signer.key_id or not signer.verifies(
+                    seal.get("signature"), signed_message(doc)) or doc.get("unit") != unit or \
+                    doc.get("attempt") != attempt:
+                continue
+            writer.append("sealed", unit=unit, attempt=attempt, passport=paths.passport.name,
+                          passport_sha256=digest, verdict=doc.get("verdict"))
+            added.append(f"{paths.passport.name} sealed")
+    return added

@@ -104,6 +104,13 @@ class Signer:
                                                      serialization.PublicFormat.Raw)
         return key_id_of(raw)
 
+    def verifies(self, signature_b64: Any, message: bytes) -> bool:
+        """Whether this key made ``signature_b64`` over ``message``."""
+        raw = self.private.public_key().public_bytes(serialization.Encoding.Raw,
+                                                     serialization.PublicFormat.Raw)
+        return PublicKey(self.key_id, "", self.simulated, raw, "").verifies(signature_b64,
+                                                                            message)
+
     def sign(self, message: bytes) -> str:
         t0 = time.perf_counter()
         signature = self.private.sign(message)

@@ -235,6 +235,18 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
         if not key.verifies(line.get("signature"), signed_bytes(line)):
             found.fail(f"line {i}: signature does not verify under key {key.key_id}")
             break
+        utc = line.get("utc_ms")
+        valid = key.valid_at(utc if type(utc) is int else 0)
+        if valid is not None:
+            found.fail(f"line {i}: {valid}")
+            break
+        # a line counts only under the key that signed the attempt's own file: another
+        # trusted key (a planted simulated one, another station's) cannot rewrite the list
+        name = str(line["journal"] if line["event"] == "started" else line["passport"])
+        owner = _signing_key_of(folder / name)
+        if owner is not None and owner != key.key_id:
+            found.fail(f"line {i}: signed by key {key.key_id}, but {name} by {owner}")
+            break
     listed: set[str] = set()
     for (unit, attempt), line in manifest.started().items():
         listed.add(str(line["journal"]))
@@ -251,6 +263,17 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
         elif file_sha256(path) != line["passport_sha256"]:
             found.fail(f"replaced: passport {name} is not the one sealed for {unit} attempt "
                        f"{attempt}")
+        else:
+            journal = folder / file_name(unit, attempt, "journal")
+            claimed = _obj(_read_json(path), "traceability").get("journal_sha256")
+            if journal.exists() and file_sha256(journal) != claimed:
+                why = (f"changed: journal {journal.name} is not the one passport {name} was "
+                       "computed from (cut or edited after sealing, or a --resume still to "
+                       "finish)")
+                found.fail(why)
+                for f in findings:
+                    if f.path == journal:
+                        f.fail(why)
     for p in files:
         if p.name not in listed:
             found.fail(f"unlisted: {p.name} is not in the lot's manifest")
@@ -260,6 +283,25 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
         found.summary = (f"{n_attempts} attempts of {len(current)} sealed units, every file "
                          "present and listed, every line signed")
     return [*findings, found]
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_bytes())
+    except (OSError, ValueError, RecursionError):
+        return None
+
+
+def _signing_key_of(path: Path) -> str | None:
+    """The key id a journal's start record or a passport's seal names (None: unreadable)."""
+    try:
+        with open(path, "rb") as fh:
+            first = fh.readline() if path.name.endswith(".jsonl") else fh.read()
+        doc = json.loads(first)
+    except (OSError, ValueError, RecursionError):
+        return None
+    key = _obj(doc, "signing" if path.name.endswith(".jsonl") else "seal").get("key_id")
+    return key if isinstance(key, str) else None
 
 
 def verify_paths(paths: list[Path], trust: TrustStore) -> list[Finding]:
