@@ -604,7 +604,7 @@ def test_two_resumes_of_an_aborted_lot_under_different_lock_folders(
 # --- 8: files deleted or replaced -----------------------------------------------------------------
 
 
-def test_a_deleted_journal_and_passport_are_missing_and_a_rerun_rewrites_neither(
+def test_a_deleted_journal_and_passport_are_missing_and_a_rerun_is_the_next_attempt(
         reports: Path, capsys: pytest.CaptureFixture[str]) -> None:
     folder = reports / "B"
     for kind in ("journal", "passport"):
@@ -615,11 +615,18 @@ def test_a_deleted_journal_and_passport_are_missing_and_a_rerun_rewrites_neither
                           f"missing: passport {PASS_UNIT}.passport.json")
     assert code == 1, line
     code, out = run(capsys, "accept", "--sim", "--unit", PASS_UNIT, "--runs", "2",
-                    "--reports-dir", reports, "--lot", "B", "--no-html")
+                    "--reports-dir", reports, "--lot", "B", "--no-html", "--resume")
     assert code == 2, out
     assert "deleted?" in out and f"harness verify {folder}" in out
-    assert sorted(p.name for p in folder.iterdir()) == \
-        [f"{FAIL_UNIT}.journal.jsonl", f"{FAIL_UNIT}.passport.json", MANIFEST_NAME]
+    # a retest is attempt 2 (the manifest remembers attempt 1), and the gap stays visible
+    code, out = run(capsys, "accept", "--sim", "--unit", PASS_UNIT, "--runs", "2",
+                    "--reports-dir", reports, "--lot", "B", "--no-html")
+    assert code == 0, out
+    assert not (folder / file_name(PASS_UNIT, 1, "passport")).exists()
+    assert read_doc(folder / file_name(PASS_UNIT, 2, "passport"))["attempt"] == 2
+    code, out = verify(capsys, folder)
+    assert_refused(code, out, folder / MANIFEST_NAME,
+                   f"missing: passport {PASS_UNIT}.passport.json")
 
 
 def test_a_rerun_after_a_deleted_journal_is_attempt_2_and_attempt_1_stays(

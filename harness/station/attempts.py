@@ -116,8 +116,13 @@ def plan_unit(folder: Path, lot: str, unit: str, resume: bool, recorded: int = 0
                              f"{verdict} ({paths.passport.name}); nothing to resume (without "
                              f"--resume the unit is retested as attempt {latest + 1})")
     if not paths.journal.exists():  # listed in the manifest, its files gone
-        raise InputError(f"lot {lot}: attempt {latest} of {unit} has neither journal nor "
-                         f"passport (deleted?); `harness verify {folder}` shows what is missing")
+        if resume:
+            raise InputError(f"--resume: attempt {latest} of {unit} in lot {lot} has neither "
+                             f"journal nor passport (deleted?); nothing to resume; `harness "
+                             f"verify {folder}` shows what is missing")
+        # the retest is the next attempt: the manifest keeps the missing one's number, and
+        # harness verify reports its files missing
+        return UnitStart(UnitPaths(folder, unit, latest + 1), "new")
     try:
         journal = read_journal(paths.journal, allow_torn_tail=True)
     except JournalError as exc:
