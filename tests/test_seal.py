@@ -1,9 +1,16 @@
-"""Sealed passports: every single-byte change detected, HMAC with a station key, key loading and
-secrecy, atomic writes that leave nothing behind when they fail, and the passport schema (on a
-real passport from one simulated acceptance)."""
+"""Sealed passports: an Ed25519 signature over every byte of the body and of the seal's own
+metadata, unsigned seals that never verify, wrong, other, truncated and malformed signatures
+refused, the canonical form byte for byte, the station's private key file and its secrecy,
+writes that never replace a passport (unless superseding) and leave nothing behind when they
+fail, and the passport schema (on a real passport from one simulated acceptance).
+
+The signature is checked here with an oracle of the test's own (the message written out from
+the format: a domain line, then the canonical document whose seal lacks ``signature``), not
+with the module's ``signed_message``."""
 
 from __future__ import annotations
 
+import base64
 import copy
 import errno
 import json
@@ -15,43 +22,96 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import (
+    Ed25519PrivateKey,
+    Ed25519PublicKey,
+)
 from hypothesis import given
 from hypothesis import strategies as st
 
 from harness.core.errors import HarnessError, InputError
 from harness.station.accept import passport_for_journal
 from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.keys import PublicKey, Signer, key_id_of, load_signer, load_trust_store
 from harness.station.schema import validate_passport
 from harness.station.seal import (
-    KEY_ENV,
+    ExistsError,
     SealState,
     StorageError,
-    check_file,
-    check_seal,
-    load_key,
+    check_digest,
+    read_passport_file,
     seal,
+    signed_message,
     write_atomic,
     write_passport,
 )
+from harness.station.verify import FAILED, OK, UNREADABLE, verify_passport
 
-KEY = b"line3-station-key-0f9e8d7c6b5a"
-OTHER_KEY = b"another-station-key-1234567890"
+DOMAIN = b"accel-passport/passport/1\n"
+SIGNER = Signer(Ed25519PrivateKey.generate())
+OTHER = Signer(Ed25519PrivateKey.generate())
+T_MS = 1_797_000_000_000
+
+
+def raw_public(signer: Signer) -> bytes:
+    return signer.private.public_key().public_bytes(serialization.Encoding.Raw,
+                                                    serialization.PublicFormat.Raw)
+
+
+def raw_private(signer: Signer) -> bytes:
+    return signer.private.private_bytes(serialization.Encoding.Raw,
+                                        serialization.PrivateFormat.Raw,
+                                        serialization.NoEncryption())
+
+
+def signature_holds(doc: Any, public: bytes) -> bool:
+    """The test's oracle: the seal's signature verifies under ``public`` over the domain line
+    and the canonical document with the seal minus its signature."""
+    try:
+        s = doc["seal"]
+        message = DOMAIN + canonical_bytes(
+            {**{k: v for k, v in doc.items() if k != "seal"},
+             "seal": {k: v for k, v in s.items() if k != "signature"}})
+        signature = base64.b64decode(s["signature"], validate=True)
+        if base64.b64encode(signature).decode() != s["signature"]:  # one spelling only
+            return False
+        Ed25519PublicKey.from_public_bytes(public).verify(signature, message)
+    except (InvalidSignature, KeyError, TypeError, ValueError, AttributeError):
+        return False
+    return True
+
+
+def holds(path: Path, public: bytes) -> bool:
+    """The file reads as a canonical sealed passport and its signature verifies (the module's
+    check and the oracle agree)."""
+    check, doc = read_passport_file(path)
+    if check.state is not SealState.OK:
+        return False
+    key = PublicKey(key_id=key_id_of(public), station_id="line3", simulated=False, raw=public,
+                    source="test")
+    module = key.verifies(doc["seal"]["signature"], signed_message(doc))
+    assert module == signature_holds(doc, public), doc["seal"]
+    return module
 
 
 @pytest.fixture(scope="module")
 def accepted(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """One simulated acceptance (a few seconds): its sealed passport and journal."""
+    """One simulated acceptance (a few seconds): its signed passport, journal and the
+    simulated station's public key."""
     from harness.cli import main
 
     reports = tmp_path_factory.mktemp("reports")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.delenv(KEY_ENV, raising=False)
-        code = main(["accept", "--sim", "--sim-units", "1", "--reports-dir", str(reports),
-                     "--lot", "T1"])
+    code = main(["accept", "--sim", "--sim-units", "1", "--reports-dir", str(reports),
+                 "--lot", "T1"])
     assert code == 0
     folder = reports / "T1"
     path = folder / "SIM-0001.passport.json"
-    return {"path": path, "journal": folder / "SIM-0001.journal.jsonl",
+    pub = reports / ".sim-station-key" / "sim.pub.json"
+    return {"path": path, "journal": folder / "SIM-0001.journal.jsonl", "pub": pub,
+            "public": base64.b64decode(json.loads(pub.read_bytes())["public_key"]),
+            "trust": load_trust_store([pub]),
             "bytes": path.read_bytes(), "doc": json.loads(path.read_bytes())}
 
 
@@ -61,16 +121,26 @@ def unsealed(accepted: dict[str, Any]) -> dict[str, Any]:
     return doc
 
 
+def verify_copy(accepted: dict[str, Any], doc: Any, folder: Path, *,
+                raw: bytes | None = None) -> Any:
+    """verify_passport of ``doc`` (or ``raw`` bytes) under the passport's own name and lot
+    folder, trusting the simulated key only."""
+    path = folder / "T1" / "SIM-0001.passport.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(raw if raw is not None else canonical_bytes(doc) + b"\n")
+    return verify_passport(path, accepted["trust"])
+
+
 SMALL: dict[str, Any] = {
-    "schema_version": "1.0", "unit": "SN0001", "verdict": "PASS",
+    "schema_version": "2.0", "unit": "SN0001", "verdict": "PASS",
     "axes": {"X": {"bias_mps2": -1.25e-05, "scale_error_ppm": 312.5, "n": 91, "ok": True,
                    "runs": [0.5, -0.0, 100], "note": None}},
     "station": {"id": "line3", "operator": "Ирина Š.", "g_source": "55.75° N"},
 }
 
 
-def sealed_small(key: bytes | None = None) -> bytes:
-    return canonical_bytes(seal(SMALL, key)) + b"\n"
+def sealed_small(signer: Signer | None = SIGNER) -> bytes:
+    return canonical_bytes(seal(SMALL, signer, signed_utc_ms=T_MS)) + b"\n"
 
 
 @pytest.fixture
@@ -79,287 +149,331 @@ def tmp_file() -> Iterator[Path]:
         yield Path(d) / "p.passport.json"
 
 
-def messages(*checks: Any) -> str:
-    return " ".join(c.message for c in checks)
-
-
 # ---------------------------------------------------------------------------------------------
 # Sealing and checking
 
 
-def test_the_accepted_passport_verifies_and_validates(accepted: dict[str, Any]) -> None:
+def test_the_accepted_passport_is_signed_canonical_and_valid(accepted: dict[str, Any]) -> None:
     doc = accepted["doc"]
-    assert check_file(accepted["path"]).state is SealState.OK
-    assert doc["seal"] == {"algorithm": "sha256",
-                           "sha256": sha256_hex(canonical_bytes(unsealed(accepted)))}
+    check, parsed = read_passport_file(accepted["path"])
+    assert check.state is SealState.OK and parsed == doc
+    s = doc["seal"]
+    assert set(s) == {"algorithm", "sha256", "key_id", "signed_utc_ms", "signature"}
+    assert s["algorithm"] == "ed25519"
+    assert s["sha256"] == sha256_hex(canonical_bytes(unsealed(accepted)))
+    assert s["key_id"] == "ed25519:" + sha256_hex(accepted["public"])[:16]
+    assert signature_holds(doc, accepted["public"])
+    assert not signature_holds(doc, raw_public(OTHER))
     assert accepted["bytes"] == canonical_bytes(doc) + b"\n"
     assert validate_passport(doc) is None
-    assert doc["verdict"] == "PASS"
-    # with a station key, a passport sealed without one is not accepted
-    check = check_file(accepted["path"], KEY)
-    assert check.state is SealState.ALTERED and "HMAC" in check.message
+    assert doc["verdict"] == "PASS" and doc["attempt"] == 1 and doc["station"]["simulated"]
+    found = verify_passport(accepted["path"], load_trust_store([]))  # the root's own sim key
+    assert found.code == OK, found.problems
+    assert s["key_id"] in found.line() and ": ok: PASS, signed by " in found.line()
 
 
 def test_the_passport_is_recomputed_from_its_journal_alone(accepted: dict[str, Any]) -> None:
-    assert seal(passport_for_journal(accepted["journal"])) == accepted["doc"]
+    replayed = seal(passport_for_journal(accepted["journal"]), None)
+    assert {k: v for k, v in replayed.items() if k != "seal"} == unsealed(accepted)
+    assert replayed["seal"] == {"algorithm": "none", "sha256": accepted["doc"]["seal"]["sha256"]}
 
 
-def test_seal_is_a_copy_and_idempotent() -> None:
+def test_seal_is_a_copy_deterministic_and_idempotent() -> None:
     doc = copy.deepcopy(SMALL)
-    s1 = seal(doc)
+    s1 = seal(doc, SIGNER, signed_utc_ms=T_MS)
     assert doc == SMALL and "seal" not in doc
-    assert seal(s1) == s1  # the old seal is not part of what is sealed
-    assert set(s1["seal"]) == {"algorithm", "sha256"}
-    assert check_seal(s1).state is SealState.OK
-    s2 = seal(doc, KEY)
-    assert set(s2["seal"]) == {"algorithm", "sha256", "hmac_sha256"}
-    assert s2["seal"]["sha256"] == s1["seal"]["sha256"]
+    assert seal(s1, SIGNER, signed_utc_ms=T_MS) == s1  # the old seal is not what is signed
+    assert s1["seal"]["key_id"] == SIGNER.key_id and s1["seal"]["signed_utc_ms"] == T_MS
+    assert signature_holds(s1, raw_public(SIGNER))
+    later = seal(doc, SIGNER, signed_utc_ms=T_MS + 1)
+    assert later["seal"]["signature"] != s1["seal"]["signature"]  # the time is signed
+    unsigned = seal(doc, None)
+    assert unsigned["seal"] == {"algorithm": "none", "sha256": s1["seal"]["sha256"]}
+    assert check_digest(s1).state is SealState.OK
 
 
-def test_content_changes_are_altered() -> None:
-    s = seal(SMALL)
-    changes: list[Callable[[dict[str, Any]], object]] = [
-        lambda d: d.update(verdict="FAIL"),
-        lambda d: d["axes"]["X"].update(bias_mps2=-1.26e-05),
-        lambda d: d["axes"]["X"]["runs"].append(1),
-        lambda d: d.pop("station"),
-        lambda d: d.update(extra=1),
-        lambda d: d["axes"]["X"].update(n=91.0),  # 91 and 91.0 are other bytes
-    ]
-    for change in changes:
-        d = copy.deepcopy(s)
-        change(d)
-        check = check_seal(d)
-        assert check.state is SealState.ALTERED, check
+def test_seal_stamps_the_signing_time() -> None:
+    import time
+
+    before = int(time.time() * 1000)
+    s = seal(SMALL, SIGNER)
+    assert before <= s["seal"]["signed_utc_ms"] <= int(time.time() * 1000)
+
+
+CHANGES: list[Callable[[dict[str, Any]], object]] = [
+    lambda d: d.update(verdict="FAIL"),
+    lambda d: d["axes"]["X"].update(bias_mps2=-1.26e-05),
+    lambda d: d["axes"]["X"]["runs"].append(1),
+    lambda d: d.pop("station"),
+    lambda d: d.update(extra=1),
+    lambda d: d["axes"]["X"].update(n=91.0),  # 91 and 91.0 are other bytes
+    lambda d: d["station"].update(operator="Ирина S."),
+]
+SEAL_CHANGES: list[Callable[[dict[str, Any]], object]] = [
+    lambda s: s.update(key_id=OTHER.key_id),
+    lambda s: s.update(signed_utc_ms=T_MS + 1),
+    lambda s: s.update(signed_utc_ms=T_MS - 86_400_000),
+    lambda s: s.update(sha256="0" * 64),
+    lambda s: s.update(extra="x"),
+    lambda s: s.pop("signed_utc_ms"),
+]
+
+
+@pytest.mark.parametrize("change", CHANGES)
+def test_a_body_change_breaks_digest_and_signature(change: Callable[[dict[str, Any]], object]
+                                                   ) -> None:
+    d = seal(SMALL, SIGNER, signed_utc_ms=T_MS)
+    change(d)
+    assert check_digest(d).state is SealState.ALTERED
+    assert not signature_holds(d, raw_public(SIGNER))
+    # recomputing the digest (anyone can) does not make the signature hold
+    d["seal"]["sha256"] = sha256_hex(canonical_bytes({k: v for k, v in d.items()
+                                                      if k != "seal"}))
+    assert check_digest(d).state is SealState.OK
+    assert not signature_holds(d, raw_public(SIGNER))
+
+
+@pytest.mark.parametrize("change", SEAL_CHANGES)
+def test_the_seal_metadata_is_signed(change: Callable[[dict[str, Any]], object]) -> None:
+    d = seal(SMALL, SIGNER, signed_utc_ms=T_MS)
+    change(d["seal"])
+    assert not signature_holds(d, raw_public(SIGNER))
 
 
 @pytest.mark.parametrize(("doc", "state"), [
     ({"a": 1}, SealState.UNREADABLE), ([], SealState.UNREADABLE), (None, SealState.UNREADABLE),
     ({"a": 1, "seal": "x"}, SealState.UNREADABLE),
     ({"a": 1, "seal": {}}, SealState.ALTERED),
-    ({"a": 1, "seal": {"algorithm": "md5", "sha256": "0" * 64}}, SealState.ALTERED),
-    ({"a": 1, "seal": {"algorithm": "sha256", "sha256": 5}}, SealState.ALTERED),
-    ({"a": 1, "seal": {"algorithm": "sha256", "sha256": "é" * 64}}, SealState.ALTERED),
-    ({"a": float("nan"), "seal": {"algorithm": "sha256", "sha256": "0" * 64}},
+    ({"a": 1, "seal": {"algorithm": "ed25519", "sha256": 5}}, SealState.ALTERED),
+    ({"a": 1, "seal": {"algorithm": "ed25519", "sha256": "é" * 64}}, SealState.ALTERED),
+    ({"a": float("nan"), "seal": {"algorithm": "ed25519", "sha256": "0" * 64}},
      SealState.ALTERED),
-    ({"a": {1, 2}, "seal": {"algorithm": "sha256", "sha256": "0" * 64}}, SealState.ALTERED),
+    ({"a": {1, 2}, "seal": {"algorithm": "ed25519", "sha256": "0" * 64}}, SealState.ALTERED),
+    ({"a": 10**5000, "seal": {"algorithm": "ed25519", "sha256": "0" * 64}}, SealState.ALTERED),
 ])
-def test_check_seal_on_odd_documents(doc: Any, state: SealState) -> None:
-    # never an exception: compare_digest used to raise TypeError on a non-ASCII sha256
-    assert check_seal(doc).state is state
-    assert check_seal(doc, KEY).state is state
+def test_check_digest_on_odd_documents(doc: Any, state: SealState) -> None:
+    assert check_digest(doc).state is state  # never an exception
 
 
 # ---------------------------------------------------------------------------------------------
-# Any single-byte change of a sealed file is detected
+# Unsigned seals and bad signatures
+
+
+def test_an_unsigned_seal_never_verifies(accepted: dict[str, Any], tmp_path: Path) -> None:
+    unsigned = seal(unsealed(accepted), None)
+    check = check_digest(unsigned)
+    assert check.state is SealState.ALTERED and "not signed" in check.message
+    found = verify_copy(accepted, unsigned, tmp_path)
+    assert found.code != OK and "not signed" in "; ".join(found.problems)
+    # claiming ed25519 without the signature fields, or with another passport's signature
+    s = copy.deepcopy(unsigned)
+    s["seal"]["algorithm"] = "ed25519"
+    assert check_digest(s).state is SealState.ALTERED
+    assert verify_copy(accepted, s, tmp_path).code != OK
+    other = seal({**unsealed(accepted), "verdict_reason": "x"}, None)
+    borrowed = copy.deepcopy(accepted["doc"])
+    borrowed["verdict_reason"] = "x"
+    borrowed["seal"]["sha256"] = other["seal"]["sha256"]
+    assert check_digest(borrowed).state is SealState.OK
+    found = verify_copy(accepted, borrowed, tmp_path)
+    assert found.code == FAILED and "does not verify" in "; ".join(found.problems)
+
+
+def test_the_right_signature_verifies_where_the_passport_belongs(accepted: dict[str, Any],
+                                                                 tmp_path: Path) -> None:
+    """The control for the refusals below: the copy itself verifies."""
+    assert verify_copy(accepted, accepted["doc"], tmp_path).code == OK
+
+
+def test_a_signature_by_another_key_is_refused(accepted: dict[str, Any], tmp_path: Path) -> None:
+    # signed by a key the verifier does not trust: untrusted, whatever it claims
+    by_other = seal(unsealed(accepted), OTHER)
+    assert signature_holds(by_other, raw_public(OTHER))
+    found = verify_copy(accepted, by_other, tmp_path)
+    assert found.code == FAILED and "untrusted key id" in "; ".join(found.problems)
+    # another key's signature under the trusted key's id
+    claimed = copy.deepcopy(by_other)
+    claimed["seal"]["key_id"] = accepted["doc"]["seal"]["key_id"]
+    claimed["seal"]["signature"] = seal(claimed, OTHER)["seal"]["signature"]
+    assert claimed["seal"]["key_id"] == accepted["doc"]["seal"]["key_id"]
+    found = verify_copy(accepted, claimed, tmp_path)
+    assert found.code == FAILED and "does not verify under key" in "; ".join(found.problems)
+    assert not signature_holds(claimed, accepted["public"])
+
+
+def test_a_signature_of_the_trusted_key_on_other_content_is_refused(
+        accepted: dict[str, Any], tmp_path: Path) -> None:
+    mine = seal(SMALL, SIGNER, signed_utc_ms=T_MS)
+    moved = copy.deepcopy(accepted["doc"])
+    moved["seal"]["signature"] = mine["seal"]["signature"]
+    assert not signature_holds(moved, accepted["public"])
+    assert verify_copy(accepted, moved, tmp_path).code == FAILED
+
+
+def _flip_last_char(sig: str) -> str:
+    i = len(sig) - 3  # the last character before the padding
+    return sig[:i] + ("A" if sig[i] != "A" else "B") + sig[i + 1:]
+
+
+BAD_SIGNATURES: list[Callable[[str], Any]] = [
+    lambda s: s[:-4] + "====",            # truncated
+    lambda s: s[:-4],                     # truncated, no padding
+    lambda s: base64.b64encode(base64.b64decode(s)[:63]).decode(),  # 63 bytes
+    lambda s: base64.b64encode(base64.b64decode(s) + b"\0").decode(),  # 65 bytes
+    lambda s: s[:-2],                     # padding missing
+    lambda s: s + "=",                    # padding extra
+    lambda s: s.replace("+", "-").replace("/", "_") if ("+" in s or "/" in s) else s[:-2] + "!",
+    lambda s: " " + s,                    # whitespace
+    lambda s: s[:40] + "\n" + s[40:],
+    lambda s: "é" + s[1:],                # non-ASCII
+    lambda s: "!" * len(s),               # not base64 at all
+    lambda s: base64.b64encode(bytes(64)).decode(),  # 64 zero bytes
+    lambda s: _flip_last_char(s),         # one bit of the signature
+    lambda s: "",
+    lambda s: 5,
+    lambda s: None,
+    lambda s: [s],
+]
+
+
+@pytest.mark.parametrize("bad", BAD_SIGNATURES)
+def test_malformed_signatures_fail(accepted: dict[str, Any], tmp_path: Path,
+                                   bad: Callable[[str], Any]) -> None:
+    doc = copy.deepcopy(accepted["doc"])
+    doc["seal"]["signature"] = bad(doc["seal"]["signature"])
+    assert doc["seal"]["signature"] != accepted["doc"]["seal"]["signature"]
+    found = verify_copy(accepted, doc, tmp_path)
+    assert found.code in (FAILED, UNREADABLE), found.line()
+    assert len(found.line().splitlines()) == 1 and found.line().isprintable()
+
+
+# ---------------------------------------------------------------------------------------------
+# Any single-byte change of a signed file is detected
 
 
 def edited(data: bytes, pos: int, new: int) -> bytes:
     return data[:pos] + bytes([new]) + data[pos + 1:]
 
 
-@pytest.mark.parametrize("key", [None, KEY], ids=["sha256", "hmac"])
-def test_every_byte_of_a_small_sealed_file(tmp_file: Path, key: bytes | None) -> None:
-    data = sealed_small(key)
+def test_every_byte_of_a_small_signed_file(tmp_file: Path) -> None:
+    data = sealed_small()
+    public = raw_public(SIGNER)
     tmp_file.write_bytes(data)
-    assert check_file(tmp_file, key).state is SealState.OK
+    assert holds(tmp_file, public)
     for pos, old in enumerate(data):
-        # flips that keep JSON valid surprisingly often: case (e/E in exponents, hex digits),
-        # neighbouring digits, quotes, backslashes, spaces, a lone UTF-8 continuation byte
+        # flips that keep JSON valid surprisingly often: case (e/E in exponents, base64
+        # letters), neighbouring digits, quotes, backslashes, spaces, a lone continuation byte
         for new in {old ^ 0x01, old ^ 0x20, ord("E"), ord(" "), ord("0"), ord("\\"), ord('"'),
-                    ord("\n"), 0x80} - {old}:
+                    ord("\n"), ord("+"), ord("="), 0x80} - {old}:
             tmp_file.write_bytes(edited(data, pos, new))
-            check = check_file(tmp_file, key)
-            assert check.state is not SealState.OK, (pos, bytes([old]), bytes([new]))
+            assert not holds(tmp_file, public), (pos, bytes([old]), bytes([new]))
 
 
 @given(st.data())
-def test_any_single_byte_change_of_the_passport_is_detected(accepted: dict[str, Any],
-                                                            data: st.DataObject) -> None:
+def test_any_single_byte_change_of_the_passport_is_refused(accepted: dict[str, Any],
+                                                           data: st.DataObject) -> None:
     raw: bytes = accepted["bytes"]
     pos = data.draw(st.integers(0, len(raw) - 1), label="pos")
     new = data.draw(st.integers(0, 255).filter(lambda b: b != raw[pos]), label="byte")
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "p.json"
-        path.write_bytes(edited(raw, pos, new))
-        check = check_file(path)
-        assert check.state in (SealState.ALTERED, SealState.UNREADABLE), (pos, new)
+        found = verify_copy(accepted, None, Path(d), raw=edited(raw, pos, new))
+        assert found.code in (FAILED, UNREADABLE), (pos, new)
 
 
-@given(st.integers(0, 10**6), st.integers(0, 255))
-def test_any_single_byte_change_of_a_keyed_file(pos: int, new: int) -> None:
-    data = sealed_small(KEY)
-    pos %= len(data)
-    if data[pos] == new:
-        return
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "p.json"
-        path.write_bytes(edited(data, pos, new))
-        assert check_file(path, KEY).state in (SealState.ALTERED, SealState.UNREADABLE)
+def test_read_passport_file_states(tmp_file: Path) -> None:
+    def state() -> SealState:
+        return read_passport_file(tmp_file)[0].state
 
-
-def test_check_file_states(tmp_file: Path) -> None:
-    assert check_file(tmp_file).state is SealState.UNREADABLE  # missing
-    tmp_file.write_bytes(b"{not json")
-    assert check_file(tmp_file).state is SealState.UNREADABLE
-    tmp_file.write_bytes(b"\xff\xfe{}")
-    assert check_file(tmp_file).state is SealState.UNREADABLE
-    tmp_file.write_bytes(b'{"a":1' + b"0" * 5000 + b"}")  # beyond int's digit limit
-    assert check_file(tmp_file).state is SealState.UNREADABLE
-    tmp_file.write_bytes(b"[" * 100000)  # deeper than the recursion limit
-    assert check_file(tmp_file).state is SealState.UNREADABLE
-    tmp_file.write_bytes(b'{"a":1}\n')
-    assert check_file(tmp_file).state is SealState.UNREADABLE  # no seal
-    sealed = seal(SMALL)
-    # the same content pretty-printed, or without the final newline: not the sealed bytes
+    assert state() is SealState.UNREADABLE  # missing
+    for junk in (b"{not json", b"\xff\xfe{}", b'{"a":1' + b"0" * 5000 + b"}",  # int digit limit
+                 b"[" * 100000, b'{"a":1}\n', b"", b"null\n"):
+        tmp_file.write_bytes(junk)
+        assert state() is SealState.UNREADABLE, junk[:20]
+    sealed = seal(SMALL, SIGNER, signed_utc_ms=T_MS)
+    tmp_file.write_bytes(canonical_bytes(sealed) + b"\n")
+    assert state() is SealState.OK
+    # the same content pretty-printed, or without the final newline: not the signed bytes
     tmp_file.write_text(json.dumps(sealed, indent=1, sort_keys=True, ensure_ascii=False))
-    check = check_file(tmp_file)
+    check = read_passport_file(tmp_file)[0]
     assert check.state is SealState.ALTERED and "canonical" in check.message
     tmp_file.write_bytes(canonical_bytes(sealed))
-    assert check_file(tmp_file).state is SealState.ALTERED
+    assert state() is SealState.ALTERED
     tmp_file.write_bytes(canonical_bytes(sealed) + b"\n\n")
-    assert check_file(tmp_file).state is not SealState.OK
-    # NaN smuggled into the seal itself (it is not sealed): used to raise ValueError
+    assert state() is not SealState.OK
+    tmp_file.write_bytes(b"\xef\xbb\xbf" + canonical_bytes(sealed) + b"\n")  # a BOM
+    assert state() is not SealState.OK
+    # NaN smuggled into the seal itself: used to raise ValueError
     text = canonical_bytes(sealed).replace(b'"algorithm"', b'"x":NaN,"algorithm"') + b"\n"
     tmp_file.write_bytes(text)
-    assert check_file(tmp_file).state is SealState.ALTERED
+    assert state() is SealState.ALTERED
     # a duplicated key parses to the same document but is not the canonical file
     tmp_file.write_bytes(canonical_bytes(sealed)[:-1] + b',"unit":"SN0001"}\n')
-    assert check_file(tmp_file).state is SealState.ALTERED
+    assert state() is SealState.ALTERED
+    # an unsigned seal reads (its digest holds) but is not OK
+    tmp_file.write_bytes(sealed_small(None))
+    check = read_passport_file(tmp_file)[0]
+    assert check.state is SealState.ALTERED and "not signed" in check.message
 
 
 # ---------------------------------------------------------------------------------------------
-# HMAC
+# The station's private key
 
 
-def test_hmac_verifies_with_its_key() -> None:
-    s = seal(SMALL, KEY)
-    check = check_seal(s, KEY)
-    assert check.state is SealState.OK and "HMAC" in check.message
-    assert check_seal(s).state is SealState.OK  # without a key: the sha256 alone
-
-
-def test_resealed_without_the_key_is_rejected_when_a_key_is_given() -> None:
-    tampered = copy.deepcopy(SMALL)
-    tampered["verdict"] = "PASS"
-    tampered["axes"]["X"]["bias_mps2"] = 0.0
-    forged = seal(tampered)  # a plain sha256 seal anyone can compute
-    assert check_seal(forged).state is SealState.OK
-    check = check_seal(forged, KEY)
-    assert check.state is SealState.ALTERED and "no HMAC" in check.message
-    # keeping the old HMAC does not help either
-    forged["seal"]["hmac_sha256"] = seal(SMALL, KEY)["seal"]["hmac_sha256"]
-    check = check_seal(forged, KEY)
-    assert check.state is SealState.ALTERED and "HMAC does not match" in check.message
-
-
-def test_wrong_key_is_rejected() -> None:
-    s = seal(SMALL, KEY)
-    assert check_seal(s, OTHER_KEY).state is SealState.ALTERED
-    assert check_seal(seal(SMALL, OTHER_KEY), KEY).state is SealState.ALTERED
-    assert check_seal(s, KEY[:-1]).state is SealState.ALTERED
-
-
-@pytest.mark.parametrize("mac", [5, None, "", "é" * 64, "0" * 64, "F" * 64])
-def test_bad_hmac_fields(mac: Any) -> None:
-    s = seal(SMALL, KEY)
-    s["seal"]["hmac_sha256"] = mac
-    assert check_seal(s, KEY).state is SealState.ALTERED
-
-
-def test_uppercase_hex_is_not_the_seal() -> None:
-    s = seal(SMALL, KEY)
-    s["seal"]["hmac_sha256"] = s["seal"]["hmac_sha256"].upper()
-    assert check_seal(s, KEY).state is SealState.ALTERED
-    s = seal(SMALL)
-    s["seal"]["sha256"] = s["seal"]["sha256"].upper()
-    assert check_seal(s).state is SealState.ALTERED
-
-
-def test_the_key_never_appears_in_the_document_or_messages(tmp_path: Path) -> None:
-    forms = [KEY, KEY.hex().encode(), KEY.decode().encode("utf-16-le")]
+def test_a_signer_never_shows_its_key(tmp_path: Path) -> None:
+    secret = raw_private(SIGNER)
+    forms = [secret, secret.hex().encode(), base64.b64encode(secret)]
     path = tmp_path / "p.json"
-    sealed = write_passport(path, dict(SMALL), KEY)
-    raw = path.read_bytes()
-    for form in forms:
-        assert form not in raw and form not in canonical_bytes(sealed)
-    forged = seal({**SMALL, "verdict": "FAIL"})
-    checks = [check_seal(sealed, KEY), check_seal(sealed, OTHER_KEY), check_seal(forged, KEY),
-              check_seal({"seal": {}}, KEY), check_file(path, KEY),
-              check_file(tmp_path / "none", KEY)]
-    text = messages(*checks)
-    assert KEY.decode() not in text and KEY.hex() not in text
+    sealed = write_passport(path, dict(SMALL), SIGNER)
+    for blob in (path.read_bytes(), canonical_bytes(sealed), repr(SIGNER).encode()):
+        for form in forms:
+            assert form not in blob
+    assert SIGNER.key_id in repr(SIGNER) or "Signer(" in repr(SIGNER)
 
 
-# ---------------------------------------------------------------------------------------------
-# The station key
-
-
-def key_file(tmp_path: Path, mode: int, content: bytes = KEY + b"\n") -> Path:
+def key_file(tmp_path: Path, mode: int, signer: Signer = SIGNER) -> Path:
     path = tmp_path / "station.key"
-    path.write_bytes(content)
+    path.write_bytes(signer.private.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption()))
     path.chmod(mode)
     return path
 
 
 @pytest.mark.parametrize("mode", [0o600, 0o400, 0o700])
-def test_load_key_accepts_an_owner_only_file(tmp_path: Path, mode: int) -> None:
-    assert load_key(key_file(tmp_path, mode), env={}) == KEY  # newline stripped
+def test_load_signer_accepts_an_owner_only_file(tmp_path: Path, mode: int) -> None:
+    assert load_signer(key_file(tmp_path, mode)).key_id == SIGNER.key_id
 
 
 @pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o660, 0o620, 0o602, 0o610, 0o601,
                                   0o666, 0o777])
-def test_load_key_refuses_a_file_others_can_reach(tmp_path: Path, mode: int) -> None:
+def test_load_signer_refuses_a_file_others_can_reach(tmp_path: Path, mode: int) -> None:
     path = key_file(tmp_path, mode)
     with pytest.raises(InputError) as info:
-        load_key(path, env={})
+        load_signer(path)
     msg = str(info.value)
     assert len(msg.splitlines()) == 1
     assert str(path) in msg and f"{mode:03o}" in msg and "chmod 600" in msg
-    assert KEY.decode() not in msg and KEY.hex() not in msg
+    assert b"PRIVATE KEY" not in msg.encode()
 
 
-def test_load_key_file_errors_do_not_show_the_key(tmp_path: Path) -> None:
-    short = b"short-key"
+def test_load_signer_errors_do_not_show_the_key(tmp_path: Path) -> None:
+    path = tmp_path / "station.key"
+    pem = key_file(tmp_path, 0o600).read_bytes()
+    path.write_bytes(pem[:60])  # a truncated PEM
     with pytest.raises(InputError) as info:
-        load_key(key_file(tmp_path, 0o600, short), env={})
-    assert "shorter than 16" in str(info.value) and short.decode() not in str(info.value)
+        load_signer(path)
+    assert "not an Ed25519 private key" in str(info.value)
+    assert pem[30:50].decode() not in str(info.value)
     with pytest.raises(InputError, match="cannot read"):
-        load_key(tmp_path / "missing.key", env={})
+        load_signer(tmp_path / "missing.key")
     folder = tmp_path / "keydir"
     folder.mkdir(mode=0o700)
-    folder.chmod(0o700)
-    with pytest.raises(InputError, match="cannot read"):  # used to leak IsADirectoryError
-        load_key(folder, env={})
-
-
-def test_load_key_from_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    assert load_key(None, env={KEY_ENV: KEY.decode()}) == KEY
-    assert load_key(None, env={}) is None
-    assert load_key(None, env={KEY_ENV: ""}) is None
-    secret = "tiny-secret"
-    with pytest.raises(InputError) as info:
-        load_key(None, env={KEY_ENV: secret})
-    assert secret not in str(info.value) and KEY_ENV in str(info.value)
-    monkeypatch.setenv(KEY_ENV, OTHER_KEY.decode())
-    assert load_key() == OTHER_KEY  # os.environ by default
-    # a key file wins over the environment
-    assert load_key(key_file(tmp_path, 0o600)) == KEY
-    monkeypatch.delenv(KEY_ENV)
-    assert load_key() is None
-
-
-def test_a_keyed_passport_validates_and_verifies(accepted: dict[str, Any], tmp_path: Path
-                                                 ) -> None:
-    path = tmp_path / "p.json"
-    sealed = write_passport(path, unsealed(accepted), KEY)
-    assert validate_passport(sealed) is None
-    assert check_file(path, KEY).state is SealState.OK
-    assert check_file(path, OTHER_KEY).state is SealState.ALTERED
+    with pytest.raises(InputError, match="cannot read"):
+        load_signer(folder)
 
 
 # ---------------------------------------------------------------------------------------------
-# Atomic writes
+# Writes: never over a passport, atomic
 
 
 def leftovers(folder: Path, keep: set[str]) -> list[str]:
@@ -378,17 +492,36 @@ def test_write_atomic_writes_mode_0644(tmp_path: Path) -> None:
     write_atomic(path, b"two\n")  # replaces
     assert path.read_bytes() == b"two\n"
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    with pytest.raises(ExistsError):
+        write_atomic(path, b"three\n", replace=False)
+    assert path.read_bytes() == b"two\n"
     assert leftovers(tmp_path, {path.name}) == []
 
 
-def test_write_passport_writes_the_canonical_sealed_file(tmp_path: Path) -> None:
+def test_write_passport_writes_the_canonical_signed_file(tmp_path: Path) -> None:
     path = tmp_path / "p.json"
-    sealed = write_passport(path, dict(SMALL))
+    sealed = write_passport(path, dict(SMALL), SIGNER)
     assert path.read_bytes() == canonical_bytes(sealed) + b"\n"
-    assert sealed == seal(SMALL)
-    assert check_file(path).state is SealState.OK
+    assert {k: v for k, v in sealed.items() if k != "seal"} == SMALL
+    assert holds(path, raw_public(SIGNER))
     with pytest.raises(ValueError):
-        write_passport(tmp_path / "nan.json", {"a": float("nan")})  # never written
+        write_passport(tmp_path / "nan.json", {"a": float("nan")}, SIGNER)  # never written
+    assert leftovers(tmp_path, {path.name}) == []
+
+
+def test_write_passport_never_replaces_a_passport_unless_superseding(tmp_path: Path) -> None:
+    path = tmp_path / "SN1.passport.json"
+    first = write_passport(path, {**SMALL, "verdict": "INCOMPLETE"}, SIGNER)
+    before = path.read_bytes()
+    with pytest.raises(ExistsError) as info:
+        write_passport(path, dict(SMALL), SIGNER)
+    assert isinstance(info.value, StorageError) and isinstance(info.value, HarnessError)
+    assert str(path) in str(info.value) and len(str(info.value).splitlines()) == 1
+    assert path.read_bytes() == before and json.loads(before) == first
+    assert leftovers(tmp_path, {path.name}) == []
+    second = write_passport(path, dict(SMALL), SIGNER, supersede=True)
+    assert path.read_bytes() == canonical_bytes(second) + b"\n" != before
+    assert second["verdict"] == "PASS" and holds(path, raw_public(SIGNER))
     assert leftovers(tmp_path, {path.name}) == []
 
 
@@ -396,20 +529,26 @@ def enospc(*_: Any, **__: Any) -> None:
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
 
-@pytest.mark.parametrize("target", ["replace", "fsync", "fchmod"])
+@pytest.mark.parametrize(("target", "replace"), [
+    ("replace", True), ("fsync", True), ("fchmod", True),
+    ("link", False), ("fsync", False), ("fchmod", False)])
 def test_a_failed_write_leaves_no_temp_file_and_the_old_file(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, target: str) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, target: str, replace: bool) -> None:
     path = tmp_path / "SN1.passport.json"
-    path.write_bytes(b"old\n")
+    if replace:
+        path.write_bytes(b"old\n")
     monkeypatch.setattr(os, target, enospc)
     with pytest.raises(StorageError) as info:
-        write_atomic(path, b"new\n")
+        write_atomic(path, b"new\n", replace=replace)
     monkeypatch.undo()
     msg = str(info.value)
     assert isinstance(info.value, HarnessError) and len(msg.splitlines()) == 1
     assert str(path) in msg and os.strerror(errno.ENOSPC) in msg
-    assert path.read_bytes() == b"old\n"
-    assert leftovers(tmp_path, {path.name}) == []
+    if replace:
+        assert path.read_bytes() == b"old\n"
+        assert leftovers(tmp_path, {path.name}) == []
+    else:
+        assert os.listdir(tmp_path) == []
 
 
 def test_a_failed_folder_fsync_after_the_rename(tmp_path: Path,
@@ -433,12 +572,12 @@ def test_a_failed_folder_fsync_after_the_rename(tmp_path: Path,
     assert path.read_bytes() == b"new\n"  # renamed, but not known to be durable: reported
 
 
-def test_a_failed_write_of_a_new_file_leaves_nothing(tmp_path: Path,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failed_write_of_a_new_passport_leaves_nothing(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "SN1.passport.json"
-    monkeypatch.setattr(os, "replace", enospc)
+    monkeypatch.setattr(os, "link", enospc)  # a new passport is linked into place
     with pytest.raises(StorageError):
-        write_passport(path, dict(SMALL), KEY)
+        write_passport(path, dict(SMALL), SIGNER)
     monkeypatch.undo()
     assert os.listdir(tmp_path) == []
 
@@ -446,9 +585,10 @@ def test_a_failed_write_of_a_new_file_leaves_nothing(tmp_path: Path,
 def test_write_atomic_into_a_missing_folder(tmp_path: Path) -> None:
     for path in (tmp_path / "no" / "such" / "p.json", tmp_path / "file" / "p.json"):
         (tmp_path / "file").write_bytes(b"")
-        with pytest.raises(StorageError) as info:
-            write_atomic(path, b"x")
-        assert len(str(info.value).splitlines()) == 1
+        for replace in (True, False):
+            with pytest.raises(StorageError) as info:
+                write_atomic(path, b"x", replace=replace)
+            assert len(str(info.value).splitlines()) == 1
         assert not path.parent.exists() or path.parent.is_file()
     assert sorted(os.listdir(tmp_path)) == ["file"]
 
@@ -467,11 +607,20 @@ def broken(accepted: dict[str, Any], change: Any) -> str:
 
 
 def test_schema_missing_keys(accepted: dict[str, Any]) -> None:
-    for key in ("verdict", "unit", "seal", "axes", "traceability", "schema_version"):
+    for key in ("verdict", "unit", "seal", "axes", "traceability", "schema_version", "attempt"):
         msg = broken(accepted, lambda d, k=key: d.pop(k))
         assert msg == f"top level: '{key}' is a required property", msg
-    msg = broken(accepted, lambda d: d["seal"].pop("sha256"))
-    assert msg.startswith("seal: ") and "'sha256' is a required property" in msg
+    for key in ("sha256", "key_id", "signed_utc_ms", "signature", "algorithm"):
+        msg = broken(accepted, lambda d, k=key: d["seal"].pop(k))
+        assert msg.startswith("seal: ") and f"'{key}' is a required property" in msg, msg
+
+
+def test_schema_refuses_an_unsigned_or_other_seal(accepted: dict[str, Any]) -> None:
+    assert broken(accepted, lambda d: d.update(seal=seal(d, None)["seal"])).startswith("seal")
+    for algorithm in ("none", "sha256", "hmac-sha256", "ED25519"):
+        msg = broken(accepted, lambda d, a=algorithm: d["seal"].update(algorithm=a))
+        assert msg.startswith("seal/algorithm: "), msg
+    assert "hmac_sha256" in broken(accepted, lambda d: d["seal"].update(hmac_sha256="0" * 64))
 
 
 def test_schema_verdict_enum(accepted: dict[str, Any]) -> None:
@@ -484,17 +633,29 @@ def test_schema_verdict_enum(accepted: dict[str, Any]) -> None:
 
 @pytest.mark.parametrize("bad", ["", "0" * 63, "0" * 65, "A" * 64, "g" * 64, 64])
 @pytest.mark.parametrize("where", [("seal", "sha256"), ("traceability", "journal_sha256"),
-                                   ("traceability", "product_spec_sha256"),
-                                   ("seal", "hmac_sha256")])
+                                   ("traceability", "product_spec_sha256")])
 def test_schema_sha256_patterns(accepted: dict[str, Any], where: tuple[str, str],
                                 bad: Any) -> None:
     msg = broken(accepted, lambda d: d[where[0]].update({where[1]: bad}))
     assert msg.startswith(f"{where[0]}/{where[1]}: "), msg
 
 
+@pytest.mark.parametrize(("field", "bad"), [
+    ("key_id", "ed25519:" + "0" * 15), ("key_id", "ed25519:" + "A" * 16), ("key_id", "x"),
+    ("key_id", 5), ("signed_utc_ms", 1.5), ("signed_utc_ms", "1"), ("signed_utc_ms", True),
+    ("signature", "A" * 86 + "="), ("signature", "A" * 88), ("signature", "-" * 86 + "=="),
+    ("signature", 5)])
+def test_schema_seal_field_forms(accepted: dict[str, Any], field: str, bad: Any) -> None:
+    msg = broken(accepted, lambda d: d["seal"].update({field: bad}))
+    assert msg.startswith(f"seal/{field}: "), msg
+
+
 def test_schema_other_breakage(accepted: dict[str, Any]) -> None:
     assert broken(accepted, lambda d: d.update(unit="../etc")).startswith("unit: ")
     assert broken(accepted, lambda d: d.update(lot="Lot\u0410")).startswith("lot: ")
+    assert broken(accepted, lambda d: d.update(attempt=0)).startswith("attempt: ")
+    assert broken(accepted, lambda d: d.update(schema_version="1.0")).startswith(
+        "schema_version: ")
     assert "extra" in broken(accepted, lambda d: d.update(extra=1))
     assert broken(accepted, lambda d: d.update(axes={})).startswith("axes: ")
     # a key with a newline stays on one line of the message
