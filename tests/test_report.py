@@ -1,6 +1,7 @@
 """HTML reports on the passports of one simulated lot with a faulty unit: what the unit and lot
 pages must show (summary with anchors to failing checks, links both ways, per-axis verdicts,
-date/station/operator, rounding to the uncertainty, one unit spelling), the rounding helper's
+date/station/operator, who signed the seal, rounding to the uncertainty, one unit spelling),
+every attempt of a unit on the lot page with the current one marked, the rounding helper's
 properties, ``harness report`` on an altered passport, and the verify/replay messages."""
 
 from __future__ import annotations
@@ -20,9 +21,7 @@ from hypothesis import strategies as st
 from harness.cli import main
 from harness.core.rounding import round_to_u
 from harness.station.report import anchor, axis_verdict, lot_page, unit_page
-from harness.station.seal import KEY_ENV
-
-KEY = "lot-station-key-0123456789abcdef"
+from harness.station.seal import seal
 
 
 class Page(HTMLParser):
@@ -82,15 +81,13 @@ class Page(HTMLParser):
 def lot(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """A simulated lot of two units, SIM-0002 faulty (scale error outside its limit)."""
     reports = tmp_path_factory.mktemp("reports")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.delenv(KEY_ENV, raising=False)
-        code = main(["accept", "--sim", "--sim-units", "2", "--sim-faulty-unit", "SIM-0002",
-                     "--reports-dir", str(reports), "--lot", "R1"])
+    code = main(["accept", "--sim", "--sim-units", "2", "--sim-faulty-unit", "SIM-0002",
+                 "--reports-dir", str(reports), "--lot", "R1"])
     assert code == 1
     folder = reports / "R1"
     docs = {u: json.loads((folder / f"{u}.passport.json").read_bytes())
             for u in ("SIM-0001", "SIM-0002")}
-    return {"folder": folder, "docs": docs}
+    return {"folder": folder, "docs": docs, "pub": reports / ".sim-station-key" / "sim.pub.json"}
 
 
 # --- the rounding helper -------------------------------------------------------------------
@@ -181,6 +178,18 @@ def test_a_unit_page_names_date_station_operator_software_and_links_its_lot(
     assert page.rows and "SIM-0001" in page.visible()
 
 
+def test_a_unit_page_names_the_key_that_signed_and_the_digest(lot: dict[str, Any]) -> None:
+    doc = lot["docs"]["SIM-0001"]
+    s = doc["seal"]
+    assert Page(unit_page(doc)).row("seal")[1] == \
+        f"Ed25519 signature by key {s['key_id']}; sha256 {s['sha256']}"
+    plugin_page = Page((lot["folder"] / "SIM-0001.html").read_text(encoding="utf-8"))
+    assert plugin_page.row("seal")[1].startswith(f"Ed25519 signature by key {s['key_id']}")
+    unsigned = seal(doc, None)
+    assert Page(unit_page(unsigned)).row("seal")[1] == f"not signed; sha256 {s['sha256']}"
+    assert "HMAC" not in unit_page(doc)
+
+
 def test_numbers_are_rounded_to_their_uncertainty_and_units_spelled_once(
         lot: dict[str, Any]) -> None:
     doc = lot["docs"]["SIM-0002"]
@@ -241,10 +250,13 @@ def test_the_lot_page_judges_each_axis_by_its_own_checks(lot: dict[str, Any]) ->
     assert {"SIM-0001.html", "SIM-0002.html"} <= set(page.hrefs)
     assert f"SIM-0002.html#{anchor('Y', 'scale_error_ppm')}" in page.hrefs
     faulty = page.row("SIM-0002")
-    assert faulty[1:4] == ["FAIL", "X", "PASS"]  # the unit fails, its X axis passes
+    # the unit fails, its X axis passes; its only attempt is the current one
+    assert faulty[1:5] == ["1 (current)", "FAIL", "X", "PASS"]
     y_row = next(r for r in page.rows if r and r[0] == "Y" and "Scale error" in r[-1])
     assert y_row[1] == "FAIL"
-    assert page.row("SIM-0001")[1:4] == ["PASS", "X", "PASS"]
+    assert page.row("SIM-0001")[1:5] == ["1 (current)", "PASS", "X", "PASS"]
+    assert "FAIL 1, PASS 1 of 2 units" in page.visible() and "attempts" not in \
+        html[html.index("<div class='summary'>"):html.index("</div>")]
     doc = lot["docs"]["SIM-0002"]
     pooled = doc["axes"]["X"]["pooled"]
     assert str(round_to_u(pooled["bias_mps2"], pooled["bias_mps2_u"])) in faulty
@@ -270,12 +282,75 @@ def test_a_lot_page_with_an_altered_unit_carries_the_banner(lot: dict[str, Any])
     assert "seal-banner" not in Page(lot_page(docs, "Lot R1")).ids
 
 
+def attempt_doc(doc: dict[str, Any], unit: str, attempt: int) -> dict[str, Any]:
+    """A copy of a passport as attempt ``attempt`` of ``unit``."""
+    out = copy.deepcopy(doc)
+    out["unit"], out["attempt"] = unit, attempt
+    return out
+
+
+def unit_rows(page: Page, unit: str) -> list[list[str]]:
+    """The first row of each attempt of ``unit`` in the lot table (the one with its cells)."""
+    return [r for r in page.rows if r and r[0].split(" ")[0] == unit and len(r) > 4]
+
+
+def test_the_lot_page_lists_every_attempt_and_marks_the_current_one(
+        lot: dict[str, Any]) -> None:
+    """SIM-0002 failed and was retested; its second attempt passed. In the plugin's order
+    (sorted file names: the attempt-2 file before the first attempt's), the page lists both
+    attempts in order, links each to its own page, and counts the unit by its current one."""
+    good, bad = lot["docs"]["SIM-0001"], lot["docs"]["SIM-0002"]
+    retest = attempt_doc(good, "SIM-0002", 2)
+    html = lot_page([good, retest, bad], "Lot R1")
+    page = Page(html)
+    first, second = unit_rows(page, "SIM-0002")
+    assert first[1:3] == ["1 (retested: attempt 2)", "FAIL"]
+    assert second[1:3] == ["2 (current)", "PASS"]
+    assert html.index("SIM-0002.html") < html.index("SIM-0002.attempt-2.html")
+    assert {"SIM-0002.html", "SIM-0002.attempt-2.html", "SIM-0001.html"} <= set(page.hrefs)
+    # the failing check of the first attempt links into the first attempt's page
+    assert f"SIM-0002.html#{anchor('Y', 'scale_error_ppm')}" in page.hrefs
+    assert not any(h.startswith("SIM-0002.attempt-2.html#") for h in page.hrefs)
+    assert unit_rows(page, "SIM-0001")[0][1:3] == ["1 (current)", "PASS"]
+    summary = html[html.index("<div class='summary'>"):]
+    assert Page(summary[:summary.index("</div>")]).visible() == "PASS 2 of 2 units (3 attempts)"
+    # the earlier attempt's rows are marked as such, the current ones are not
+    assert html.count("<tr class='earlier'>") == len(bad["axes"])
+
+
+def test_the_current_attempt_is_the_highest_present(lot: dict[str, Any]) -> None:
+    good, bad = lot["docs"]["SIM-0001"], lot["docs"]["SIM-0002"]
+    docs = [attempt_doc(bad, "SIM-0002", 3), attempt_doc(good, "SIM-0002", 1),
+            attempt_doc(good, "SIM-0002", 2)]
+    page = Page(lot_page(docs, "Lot R1"))
+    rows = unit_rows(page, "SIM-0002")
+    assert [r[1:3] for r in rows] == [["1 (retested: attempt 3)", "PASS"],
+                                      ["2 (retested: attempt 3)", "PASS"],
+                                      ["3 (current)", "FAIL"]]  # a retest that failed counts
+    assert "FAIL 1 of 1 units (3 attempts)" in page.visible()
+    # attempt 1 gone from the folder: the page lists what is there
+    only = Page(lot_page([attempt_doc(good, "SIM-0002", 2)], "Lot R1"))
+    assert [r[1:3] for r in unit_rows(only, "SIM-0002")] == [["2 (current)", "PASS"]]
+    assert "SIM-0002.attempt-2.html" in only.hrefs and "SIM-0002.html" not in only.hrefs
+
+
+def test_a_broken_seal_marks_its_attempt_or_every_attempt_of_its_unit(
+        lot: dict[str, Any]) -> None:
+    good, bad = lot["docs"]["SIM-0001"], lot["docs"]["SIM-0002"]
+    docs = [bad, attempt_doc(good, "SIM-0002", 2)]
+    mark = "seal does not hold"
+    by_file = Page(lot_page(docs, "Lot R1", {"SIM-0002.attempt-2.passport.json": "altered"}))
+    first, second = unit_rows(by_file, "SIM-0002")
+    assert mark not in first[0] and mark in second[0]
+    assert "SEAL DOES NOT HOLD: SIM-0002.attempt-2.passport.json: altered" in by_file.visible()
+    by_unit = Page(lot_page(docs, "Lot R1", {"SIM-0002": "altered"}))
+    assert all(mark in r[0] for r in unit_rows(by_unit, "SIM-0002"))
+
+
 # --- harness report, verify, replay ---------------------------------------------------------
 
 def test_report_on_an_altered_passport_renders_under_a_banner_and_exits_1(
-        lot: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str],
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delenv(KEY_ENV, raising=False)
+        lot: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     source = lot["folder"] / "SIM-0002.passport.json"
     good = tmp_path / "good.html"
     assert main(["report", str(source), "-o", str(good)]) == 0
@@ -288,7 +363,9 @@ def test_report_on_an_altered_passport_renders_under_a_banner_and_exits_1(
     html = out.read_text(encoding="utf-8")
     assert html.index("id='seal-banner'") < html.index("<h1>")
     assert "SEAL DOES NOT HOLD" in html and "sha256 does not match the content" in html
-    assert "seal does not hold" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("harness report: does not verify: SIM-0002.passport.json: form: "
+                          "sha256 does not match the content"), err
     lot_out = tmp_path / "lot.html"
     assert main(["report", str(lot["folder"] / "SIM-0001.passport.json"), str(altered),
                  "-o", str(lot_out)]) == 1
@@ -303,41 +380,58 @@ def test_report_on_a_journal_names_the_journal_command(
     assert not (tmp_path / "x.html").exists()
 
 
-def test_verify_without_the_key_says_the_hmac_was_not_checked(
+def test_verify_names_the_signing_key_and_needs_it_trusted(
         lot: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str],
         monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv(KEY_ENV, KEY)
-    keyed = tmp_path / "keyed.passport.json"
-    assert main(["replay", str(lot["folder"] / "SIM-0001.journal.jsonl"), "-o", str(keyed)]) == 0
+    monkeypatch.delenv("HARNESS_TRUSTED_KEYS", raising=False)
+    passport = lot["folder"] / "SIM-0001.passport.json"
+    key_id = lot["docs"]["SIM-0001"]["seal"]["key_id"]
     capsys.readouterr()
-    assert main(["verify", str(keyed)]) == 0
-    assert capsys.readouterr().out == f"{keyed}: ok: sha256 and HMAC hold\n"
-    monkeypatch.delenv(KEY_ENV)
-    assert main(["verify", str(keyed)]) == 0
-    out = capsys.readouterr().out
-    assert out == (f"{keyed}: ok: sha256 holds; HMAC NOT checked (no key given: --key-file "
-                   f"or {KEY_ENV})\n")
-    unkeyed = lot["folder"] / "SIM-0001.passport.json"
-    assert main(["verify", str(unkeyed)]) == 0
-    assert capsys.readouterr().out == f"{unkeyed}: ok: sha256 holds\n"
+    assert main(["verify", str(passport)]) == 0  # the reports root trusts its simulated key
+    assert capsys.readouterr().out == (
+        f"{passport}: ok: PASS, signed by {key_id} (simulated station sim); unit, lot, "
+        "verdict and spec hash hold\n")
+    # replayed and signed elsewhere (the simulated key is found beside the lot): outside its
+    # reports root it verifies only with the key trusted explicitly
+    replayed = tmp_path / "R1" / "SIM-0001.passport.json"
+    replayed.parent.mkdir()
+    assert main(["replay", str(lot["folder"] / "SIM-0001.journal.jsonl"), "-o",
+                 str(replayed)]) == 0
+    assert capsys.readouterr().out == f"{replayed}: PASS\n"
+    assert main(["verify", str(replayed)]) == 1
+    assert capsys.readouterr().out == (
+        f"{replayed}: FAILED: signature: untrusted key id {key_id} (not in the trust store)\n")
+    assert main(["verify", "--trusted-keys", str(lot["pub"]), str(replayed)]) == 0
+    assert f"{replayed}: ok: PASS, signed by {key_id}" in capsys.readouterr().out
+    monkeypatch.setenv("HARNESS_TRUSTED_KEYS", str(lot["pub"].parent))
+    assert main(["verify", str(replayed)]) == 0
+    capsys.readouterr()
 
 
-def test_verify_on_a_journal_names_the_journal_command(
+def test_verify_on_a_journal_checks_the_journal(
         lot: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
     journal = lot["folder"] / "SIM-0001.journal.jsonl"
-    assert main(["verify", str(journal)]) == 2
-    out = capsys.readouterr().out
-    assert out == (f"{journal}: UNREADABLE: a journal, not a passport: `harness replay "
-                   "JOURNAL` recomputes its passport\n")
+    key_id = lot["docs"]["SIM-0001"]["seal"]["key_id"]
+    records = lot["docs"]["SIM-0001"]["traceability"]["journal_records"]
+    capsys.readouterr()
+    assert main(["verify", str(journal)]) == 0
+    assert capsys.readouterr().out == (
+        f"{journal}: ok: journal ended complete, {records} records, every one signed by "
+        f"{key_id} (simulated station sim); chain, means and spec hash hold\n")
 
 
-def test_verify_on_a_one_record_journal_names_it_too(
+def test_a_one_record_journal_is_not_taken_for_a_passport(
         lot: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     first = (lot["folder"] / "SIM-0001.journal.jsonl").read_bytes().split(b"\n", 1)[0]
-    one = tmp_path / "one.journal.jsonl"
+    one = tmp_path / "one.json"  # one JSON object, in a file named like neither
     one.write_bytes(first + b"\n")
-    assert main(["verify", str(one)]) == 2
-    assert "a journal, not a passport" in capsys.readouterr().out
+    capsys.readouterr()
+    assert main(["verify", str(one)]) == 1  # read as a journal: no signature, wrong names
+    out = capsys.readouterr().out
+    assert out.startswith(f"{one}: FAILED: signature: ") and "passport" not in out
+    assert main(["report", str(one), "-o", str(tmp_path / "one.html")]) == 2
+    assert "a journal, not a passport" in capsys.readouterr().err
+    assert not (tmp_path / "one.html").exists()
 
 
 def test_replay_on_a_passport_says_it_is_a_passport(

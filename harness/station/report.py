@@ -41,7 +41,7 @@ th{background:#eee} td.l,th.l{text-align:left;white-space:normal}
 .summary{border:2px solid #888;border-radius:6px;padding:0.6em 1em;margin:0.8em 0 1.2em}
 .s-FAIL{border-color:#b00;background:#fff5f5}.s-PASS{border-color:#060;background:#f5fff5}
 .s-ERROR,.s-INCOMPLETE{border-color:#a60;background:#fffaf0} .verdict{font-size:1.5em}
-.summary ul{margin:0.3em 0}
+.summary ul{margin:0.3em 0} tr.earlier td{color:#777}
 .banner{background:#b00;color:#fff;font-weight:bold;padding:0.8em 1em;font-size:1.15em;
  border-radius:6px}
 figure{margin:0.5em 0 1.5em} figure svg{width:100%;height:auto}
@@ -122,9 +122,7 @@ def _summary(doc: Mapping[str, Any], unit: str) -> str:
 
 def _meta(doc: Mapping[str, Any]) -> str:
     tr, st = doc["traceability"], doc["station"]
-    seal = doc.get("seal") or {}
-    sealed = DASH if not seal else (
-        f"sha256 {seal.get('sha256', DASH)}" + (" + HMAC" if "hmac_sha256" in seal else ""))
+    sealed = seal_text(doc.get("seal"))
     rows = (("lot", f"<a href='index.html'>{_e(doc['lot'])}</a> (lot page)"),
             ("product", _e(doc["product"])),
             ("started", _e(utc_text(tr.get("started_utc_ms")))),
@@ -235,6 +233,23 @@ def _events(doc: Mapping[str, Any]) -> str:
     return "\n".join(out)
 
 
+def seal_text(seal: Any) -> str:
+    """The seal as the page shows it: who signed (the key id) and the digest. What the page
+    shows is not a verification; ``harness verify`` is."""
+    if not isinstance(seal, Mapping) or not seal:
+        return DASH
+    digest = f"sha256 {seal.get('sha256', DASH)}"
+    if seal.get("algorithm") == "ed25519":
+        return f"Ed25519 signature by key {seal.get('key_id', DASH)}; {digest}"
+    return f"not signed; {digest}"
+
+
+def attempt_of(doc: Mapping[str, Any]) -> int:
+    """The passport's attempt (1 for a passport older than attempts, or one without it)."""
+    attempt = doc.get("attempt")
+    return attempt if type(attempt) is int and attempt >= 1 else 1
+
+
 def unit_page(doc: dict[str, Any], seal_problem: str | None = None) -> str:
     """The HTML page of one unit's passport; ``seal_problem`` (why the seal does not hold)
     puts a banner at the top."""
@@ -270,19 +285,30 @@ def _lot_limit_row(docs: Sequence[Mapping[str, Any]]) -> str:
     if len({d["spec"]["sha256"] for d in docs}) != 1:
         return ""
     limits = docs[0]["spec"]["limits"]
-    return ("<tr><th class='l' colspan='4'>limit</th>"
+    return ("<tr><th class='l' colspan='5'>limit</th>"
             + "".join(f"<th>{_limit(limits, n, '±')}</th>" for n, _, _ in PARAMETERS)
             + "<th></th></tr>")
 
 
 def lot_page(docs: Sequence[dict[str, Any]], title: str,
              seal_problems: Mapping[str, str] | None = None) -> str:
-    """A lot summary: per unit and axis the pooled parameters ± u, the axis's own verdict and
-    its failing checks, linked to the unit pages; ``seal_problems`` (unit → why its seal does
-    not hold) puts a banner at the top."""
-    counts: dict[str, int] = {}
+    """A lot summary: per unit, every attempt (a retest is a new attempt; the unit stands on
+    its highest attempt present, marked current), and per attempt and axis the pooled
+    parameters ± u, the axis's own verdict and its failing checks, linked to the attempt's unit
+    page. The counts are of the units' current attempts. ``seal_problems`` (why a seal does not
+    hold, by unit or by passport file name) puts a banner at the top and marks the rows: a unit
+    name marks every attempt of the unit, a file name that attempt alone."""
+    by_unit: dict[str, list[dict[str, Any]]] = {}
     for d in docs:
-        counts[d["verdict"]] = counts.get(d["verdict"], 0) + 1
+        by_unit.setdefault(str(d["unit"]), []).append(d)
+    for attempts in by_unit.values():
+        attempts.sort(key=attempt_of)
+    current = {u: attempt_of(a[-1]) for u, a in by_unit.items()}
+    counts: dict[str, int] = {}
+    for attempts in by_unit.values():
+        verdict = str(attempts[-1]["verdict"])
+        counts[verdict] = counts.get(verdict, 0) + 1
+    retests = f" ({len(docs)} attempts)" if len(docs) > len(by_unit) else ""
     problems = dict(seal_problems or {})
     starts = [d["traceability"].get("started_utc_ms") for d in docs]
     ends = [d["traceability"].get("finished_utc_ms") for d in docs]
@@ -293,7 +319,7 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
              f"<h1>{_e(title)}</h1>",
              "<div class='summary'>" + ", ".join(
                  f"<span class='{k}'>{k}</span> {v}" for k, v in sorted(counts.items()))
-             + f" of {len(docs)} units</div>",
+             + f" of {len(by_unit)} units{retests}</div>",
              "<table>"
              f"<tr><th class='l'>measured</th><td class='l'>"
              f"{_e(utc_text(min(starts_i) if starts_i else None))} to "
@@ -306,34 +332,51 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
              f"{_distinct([d['traceability']['software_version'] for d in docs])}</td></tr>"
              "</table>",
              _lot_limits(docs),
-             "<table><tr><th class='l'>unit</th><th>unit verdict</th><th class='l'>axis</th>"
-             "<th>axis verdict</th>"
+             "<table><tr><th class='l'>unit</th><th class='l'>attempt</th><th>unit verdict</th>"
+             "<th class='l'>axis</th><th>axis verdict</th>"
              + "".join(f"<th>{label}, {u}</th>" for _, label, u in PARAMETERS)
              + "<th class='l'>failing checks of the axis</th></tr>"
              + _lot_limit_row(docs)]
-    for d in docs:
-        unit = str(d["unit"])
-        page = f"{unit}.html"
-        axes = list(d["axes"].items())
-        for i, (axis, entry) in enumerate(axes):
-            p = entry.get("pooled")
-            vals = "".join(f"<td>{DASH if p is None else measured(p[n], p[n + '_u'])}</td>"
-                           for n, _, _ in PARAMETERS)
-            failed = ", ".join(
-                f"<a href='{_e(page)}#{anchor(axis, c['name'])}'>{_e(check_label(c['name']))}"
-                f"</a>" for c in entry["checks"] if c["verdict"] != "pass") or DASH
-            av = axis_verdict(d, entry)
-            head = "" if i else (
-                f"<td rowspan='{len(axes)}' style='text-align:left'><a href='{_e(page)}'>"
-                f"{_e(unit)}</a>"
-                + (" <b class='FAIL'>seal does not hold</b>" if unit in problems else "")
-                + f"</td><td class='{d['verdict']}' rowspan='{len(axes)}'>{d['verdict']}</td>")
-            parts.append(f"<tr>{head}<td class='l'>{_e(axis)}</td><td class='{av}'>{av}</td>"
-                         f"{vals}<td class='l'>{failed}</td></tr>")
+    for unit, attempts in by_unit.items():
+        for d in attempts:
+            parts += _lot_rows(d, unit, current[unit], problems)
     parts.append("</table><p>Values ± standard uncertainty, pooled over the unit's runs. "
                  "A unit fails when any check of any axis fails; each axis shows the verdict "
-                 "of its own checks.</p></body></html>")
+                 "of its own checks. A retest is a new attempt; the unit stands on its current "
+                 "attempt, the highest.</p></body></html>")
     return "\n".join(parts)
+
+
+def _lot_rows(d: Mapping[str, Any], unit: str, current: int,
+              problems: Mapping[str, str]) -> list[str]:
+    """The lot table's rows of one attempt: one per axis, unit and attempt cells spanning."""
+    from harness.station.attempts import file_name
+
+    attempt = attempt_of(d)
+    is_current = attempt == current
+    page = file_name(unit, attempt, "html")
+    broken = unit in problems or file_name(unit, attempt, "passport") in problems
+    axes = list(d["axes"].items())
+    rows = []
+    for i, (axis, entry) in enumerate(axes):
+        p = entry.get("pooled")
+        vals = "".join(f"<td>{DASH if p is None else measured(p[n], p[n + '_u'])}</td>"
+                       for n, _, _ in PARAMETERS)
+        failed = ", ".join(
+            f"<a href='{_e(page)}#{anchor(axis, c['name'])}'>{_e(check_label(c['name']))}"
+            f"</a>" for c in entry["checks"] if c["verdict"] != "pass") or DASH
+        av = axis_verdict(d, entry)
+        span = f" rowspan='{len(axes)}'" if len(axes) > 1 else ""
+        head = "" if i else (
+            f"<td{span} style='text-align:left'><a href='{_e(page)}'>{_e(unit)}</a>"
+            + (" <b class='FAIL'>seal does not hold</b>" if broken else "")
+            + f"</td><td class='l attempt'{span}>{attempt} "
+            + ("<b>(current)</b>" if is_current else f"(retested: attempt {current})")
+            + f"</td><td class='{d['verdict']}'{span}>{d['verdict']}</td>")
+        cls = "" if is_current else " class='earlier'"
+        rows.append(f"<tr{cls}>{head}<td class='l'>{_e(axis)}</td><td class='{av}'>{av}</td>"
+                    f"{vals}<td class='l'>{failed}</td></tr>")
+    return rows
 
 
 def render_pages(docs: Sequence[dict[str, Any]]) -> list[str]:
