@@ -4,31 +4,33 @@
   non-UTF-8 bytes, huge numbers, many columns, ragged rows): exit 0 with output, or exit 2 with
   one line naming the file (and the line, where there is one) — never a traceback; and valid
   sweeps with one corruption injected: the message names the corrupted line.
-- ``harness replay`` on a real journal after random edits (truncation, deleted, reordered and
-  duplicated lines, byte and number edits, a consistently re-hashed line, appended garbage): the
-  original passport byte for byte, an INCOMPLETE passport for a prefix of whole lines, or exit 2
-  naming the first bad line — never a passport from a journal that does not verify.
+- ``harness replay`` on a real signed journal after random edits (truncation, deleted,
+  reordered and duplicated lines, byte and number edits, a consistently re-hashed line,
+  appended garbage): the original passport's content and digest, an INCOMPLETE passport for a
+  prefix of whole lines that ends at a signature, or exit 1 naming the first bad line (or the
+  records left unsigned) — never a passport from a journal that does not verify.
 - Unit serials and lot names: exactly ``[A-Za-z0-9][A-Za-z0-9_-]{0,31}`` (ASCII) is accepted;
   anything else is refused before anything touches the disk.
-- Passport seals with a station HMAC key: forgeries without the key are refused by
-  ``harness verify --key-file``, a key file others can read is refused, the key never appears in
-  any output of a keyed acceptance.
+- A signed simulated lot: it verifies file by file and as a lot; malformed passports (not
+  JSON, not UTF-8, deep nesting, huge integers, truncated) through ``harness verify`` and
+  ``harness report`` are one line and exit 2, byte edits exit 1 or 2; hostile trusted-key and
+  private-key files are refused in one line naming the file; the private key appears in no
+  output and no file but its own. (Forgeries by whoever lacks the key: tests/test_attacks.py.)
 
 Example counts are shares of the active Hypothesis profile's (tests/conftest.py: ``default``
 60, ``robustness`` 5000), so the robustness profile scales them too. Under ``default``:
 CSV 60 random texts + 60 corrupted sweeps; journals 30 for each of the 8 kinds of edit; names
-120 for check_name, 9 refused lots and 6 refused serials end to end; seals 30 forgeries.
+120 for check_name, 9 refused lots and 6 refused serials end to end; 30 passport byte edits.
 """
 
 from __future__ import annotations
 
+import base64
 import contextlib
-import hashlib
-import hmac
 import io
 import json
-import os
 import re
+import shutil
 import string
 import warnings
 from collections.abc import Callable, Iterator
@@ -47,13 +49,12 @@ from harness.core.sweepcsv import OPTIONAL, REQUIRED
 from harness.station.accept import unit_paths
 from harness.station.canonical import canonical_bytes, sha256_hex
 from harness.station.config import check_name
-from harness.station.journal import JournalError, read_journal
-from harness.station.seal import KEY_ENV, SealState, check_file, seal
+from harness.station.journal import JournalError, channel_stats, read_journal
+from harness.station.keys import TrustStore
+from harness.station.verify import verify_journal
 
 ROOT = Path(__file__).resolve().parent.parent
 K0 = 0.0015
-KEY = "hostile-input-station-key-5c1e"  # 30 characters: HARNESS_STATION_KEY's form
-OTHER_KEY = "some-other-station-key-0123456"
 
 
 def examples(share: float) -> int:
@@ -384,12 +385,12 @@ def test_one_corruption_in_a_valid_sweep_names_its_line(
 
 @pytest.fixture(scope="module")
 def real(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """One simulated acceptance (a few seconds): its journal and its sealed passport."""
+    """One simulated acceptance (a few seconds): its signed journal and passport. Edited copies
+    are replayed in a reports root of their own that holds the simulated station's public key
+    only, so the journal's signatures are checked and the replay prints an unsigned passport."""
     reports = tmp_path_factory.mktemp("reports")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.delenv(KEY_ENV, raising=False)
-        code = main(["accept", "--sim", "--sim-units", "1", "--reports-dir", str(reports),
-                     "--lot", "H"])
+    code = main(["accept", "--sim", "--sim-units", "1", "--reports-dir", str(reports),
+                 "--lot", "H"])
     assert code == 0
     folder = reports / "H"
     journal = (folder / "SIM-0001.journal.jsonl").read_bytes()
@@ -397,8 +398,14 @@ def real(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     lines = journal.splitlines(keepends=True)
     assert b"".join(lines) == journal and all(x.endswith(b"\n") for x in lines)
     assert json.loads(passport)["verdict"] == "PASS"
-    return Fixture(journal=journal, lines=lines, passport=passport,
-                   work=tmp_path_factory.mktemp("replay") / "SIM-0001.journal.jsonl")
+    sigs = frozenset(i for i, x in enumerate(lines) if json.loads(x)["type"] == "sig")
+    assert len(lines) - 1 in sigs and 0 not in sigs
+    root = tmp_path_factory.mktemp("replay")
+    (root / ".sim-station-key").mkdir()
+    shutil.copy(reports / ".sim-station-key" / "sim.pub.json", root / ".sim-station-key")
+    (root / "H").mkdir()
+    return Fixture(journal=journal, lines=lines, passport=passport, sigs=sigs,
+                   work=root / "H" / "SIM-0001.journal.jsonl")
 
 
 def replay(capsys: pytest.CaptureFixture[str], real: dict[str, Any], data: bytes
@@ -407,35 +414,73 @@ def replay(capsys: pytest.CaptureFixture[str], real: dict[str, Any], data: bytes
     path: Path = real["work"]
     path.write_bytes(data)
     code, out, err = run_cli(capsys, "replay", str(path))
+    refused = f"harness replay: journal does not verify: {path}: FAILED: "
     try:
         read_journal(path)
     except JournalError as exc:
-        assert code == 2 and out == "", "a passport from a journal that does not verify"
-        assert f": line {exc.line}: " in err
+        assert code == 1 and out == "", "a passport from a journal that does not verify"
+        assert err.startswith(f"{refused}line {exc.line}: "), err
     else:
-        assert code == 0 and out.startswith("{"), err
+        if verify_journal(path, TrustStore()).code == 0:
+            assert code == 0 and out.startswith("{"), err
+        else:  # it reads, but a signature is missing or does not verify
+            assert code == 1 and out == "" and err.startswith(f"{refused}signature: "), err
     return code, out, err
 
 
+def body(doc: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in doc.items() if k != "seal"}
+
+
 def expect_original(real: dict[str, Any], code: int, out: str, err: str) -> None:
+    """The same passport: its content and digest, unsigned (no private key beside the copy)."""
     assert code == 0 and err == "", err
-    assert out.encode() == real["passport"]  # the same passport, byte for byte
+    doc, sealed = json.loads(out), json.loads(real["passport"])
+    assert body(doc) == body(sealed)
+    assert doc["seal"] == {"algorithm": "none", "sha256": sealed["seal"]["sha256"]}
+    assert out.encode() == canonical_bytes(doc) + b"\n"
 
 
-def expect_incomplete(real: dict[str, Any], code: int, out: str, err: str, records: int) -> None:
-    """A prefix of whole lines is an interrupted run: a passport, but never PASS."""
+def records_in(real: dict[str, Any], lines: int) -> int:
+    """How many records (signature lines apart) the first ``lines`` lines hold."""
+    return sum(1 for i in range(lines) if i not in real["sigs"])
+
+
+def expect_incomplete(real: dict[str, Any], code: int, out: str, err: str, lines: int) -> None:
+    """A prefix of whole lines ending at a signature is an interrupted run: a passport, but
+    never PASS."""
+    assert lines - 1 in real["sigs"]
     assert code == 0 and err == "", err
     doc = json.loads(out)
     assert doc["verdict"] == "INCOMPLETE"
-    assert doc["traceability"]["journal_records"] == records
+    assert doc["traceability"]["journal_records"] == records_in(real, lines)
     assert doc["traceability"]["journal_sha256"] == sha256_hex(real["work"].read_bytes())
+
+
+def expect_unsigned(real: dict[str, Any], code: int, out: str, err: str, records: int) -> None:
+    """A prefix that ends before the signature of its last records: refused, naming them."""
+    assert code == 1 and out == "", out[:200]
+    assert one_line(err).startswith(
+        f"harness replay: journal does not verify: {real['work']}: FAILED: signature: the last "
+        f"{records} records are not signed"), err
+
+
+def expect_prefix(real: dict[str, Any], code: int, out: str, err: str, lines: int) -> None:
+    if lines - 1 in real["sigs"]:
+        expect_incomplete(real, code, out, err, lines)
+    elif lines == 1:  # the start record alone
+        assert code == 1 and out == ""
+        assert one_line(err).endswith(": FAILED: signature: the journal has no signature\n")
+    else:  # every record is followed by its signature: one record unsigned
+        expect_unsigned(real, code, out, err, 1)
 
 
 def expect_refused(real: dict[str, Any], code: int, out: str, err: str, line: int,
                    what: str = "") -> None:
-    assert code == 2 and out == "", (line, out[:200])
+    assert code == 1 and out == "", (line, out[:200])
     one_line(err)
-    assert err.startswith(f"harness replay: journal does not verify: {real['work']}: line "), err
+    assert err.startswith(f"harness replay: journal does not verify: {real['work']}: FAILED: "
+                          "line "), err
     named = re.search(r": line (\d+): ", err)
     assert named is not None and int(named.group(1)) == line, (line, err)
     assert what in err, (what, err)
@@ -443,13 +488,14 @@ def expect_refused(real: dict[str, Any], code: int, out: str, err: str, line: in
 
 def expect_lines(real: dict[str, Any], new: list[bytes], code: int, out: str, err: str) -> None:
     """The oracle for any sequence of the journal's own lines: the full journal replays to the
-    original passport, a prefix to an INCOMPLETE one; anything else is refused at the first
-    line that differs from the original."""
+    original passport, a prefix to an INCOMPLETE one (or is refused as unsigned, when it ends
+    before a signature); anything else is refused at the first line that differs from the
+    original."""
     old: list[bytes] = real["lines"]
     if new == old:
         expect_original(real, code, out, err)
     elif new and new == old[:len(new)]:
-        expect_incomplete(real, code, out, err, len(new))
+        expect_prefix(real, code, out, err, len(new))
     elif not new:
         expect_refused(real, code, out, err, 1, "empty journal")
     else:
@@ -477,7 +523,7 @@ def test_truncated_at_any_byte(real: dict[str, Any], capsys: pytest.CaptureFixtu
     elif cut == len(full):
         expect_original(real, code, out, err)
     elif full[cut - 1] == 0x0A:
-        expect_incomplete(real, code, out, err, whole)
+        expect_prefix(real, code, out, err, whole)
     else:  # the last line torn: replay does not guess
         expect_refused(real, code, out, err, whole + 1, "incomplete (no newline)")
 
@@ -522,17 +568,17 @@ def test_a_duplicated_line(real: dict[str, Any], capsys: pytest.CaptureFixture[s
 def expect_edited_line(real: dict[str, Any], k: int, code: int, out: str, err: str, *,
                        rehashed: bool = False) -> None:
     """Line ``k`` (0-based) replaced: refused at that line or — when the edited line is itself
-    well-formed — at the next one, whose ``prev`` no longer matches. Only the last line has no
-    successor: an edit that leaves it well-formed verifies, and only the passport's journal
-    hash tells the journals apart."""
+    well-formed — at the next one, whose ``prev`` no longer matches. The last line (the last
+    signature) has no successor: an edit that leaves it well-formed is refused because the
+    signature no longer verifies. No edit anywhere gives a passport."""
     n = len(real["lines"])
-    if code == 0:
-        assert k == n - 1, f"an edit of line {k + 1} of {n} went unnoticed"
-        doc = json.loads(out)
-        assert doc["traceability"]["journal_sha256"] != \
-            json.loads(real["passport"])["traceability"]["journal_sha256"]
+    assert code == 1 and out == "", f"an edit of line {k + 1} of {n} went unnoticed"
+    named = re.search(r": FAILED: (signature: )?line (\d+)", err)
+    assert named is not None, err
+    if named.group(1):
+        assert k == n - 1 and int(named.group(2)) == n, (k, err)
+        assert "does not verify" in err or "signed by key" in err, err
         return
-    assert code == 2 and out == ""
     named = re.search(r": line (\d+): ", err)
     assert named is not None, err
     if rehashed or int(named.group(1)) == k + 2:
@@ -582,9 +628,12 @@ def test_a_number_replaced_in_the_text(real: dict[str, Any], capsys: pytest.Capt
 
 
 def numeric_leaves(obj: Any, path: tuple[Any, ...] = ()) -> Iterator[tuple[Any, ...]]:
+    """Numbers a forger may edit: not the chain's, nor a channel's statistics (recomputed from
+    its codes after the edit, as a careful forger would)."""
     if isinstance(obj, dict):
         for key, v in obj.items():
-            if not (path == () and key in ("seq", "prev")):
+            if not (path == () and key in ("seq", "prev")) and not (
+                    len(path) == 2 and path[0] == "channels" and key in ("mean", "std", "n")):
                 yield from numeric_leaves(v, (*path, key))
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
@@ -600,8 +649,9 @@ def test_a_modified_line_rehashed_consistently_breaks_the_next_link(
     """The forger edits a sample and writes the line in canonical form with its own seq and prev:
     the line itself verifies, the next line's prev does not."""
     lines: list[bytes] = real["lines"]
-    n = len(lines)
-    k = data.draw(st.one_of(st.integers(0, n - 1), st.sampled_from([0, n - 1])), label="line")
+    records = [i for i in range(len(lines)) if i not in real["sigs"]]  # a sig has no numbers
+    k = data.draw(st.one_of(st.sampled_from(records), st.sampled_from([0, records[-1]])),
+                  label="line")
     rec = json.loads(lines[k])
     leaf = data.draw(st.sampled_from(list(numeric_leaves(rec))), label="leaf")
     holder = rec
@@ -611,31 +661,41 @@ def test_a_modified_line_rehashed_consistently_breaks_the_next_link(
     holder[leaf[-1]] = data.draw(st.one_of(st.integers(-10**6, 10**6), st.floats(
         -1e6, 1e6, allow_nan=False)).filter(lambda v: v != old or type(v) is not type(old)),
         label="value")
+    for ch in (rec.get("channels") or {}).values() if rec["type"] == "position" else ():
+        ch["mean"], ch["std"] = channel_stats(ch["codes"])
     edited = canonical_bytes(rec) + b"\n"
     assume(edited != lines[k])
     journal = b"".join([*lines[:k], edited, *lines[k + 1:]])
     expect_edited_line(real, k, *replay(capsys, real, journal), rehashed=True)
 
 
-def test_a_fully_rechained_forgery_replays_but_not_to_the_sealed_journal_hash(
+def test_a_fully_rechained_journal_fails_at_its_first_signature_after_the_edit(
         real: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
     """The chain is an integrity check, not a signature: whoever rewrites every line after an
-    edit gets a journal that verifies. What ties a journal to its passport is the passport's
-    sealed journal_sha256 (and, with a station key, the HMAC over it)."""
+    edit (codes shifted, means recomputed, every prev rechained) gets a journal that reads, but
+    the signature after the edited record no longer verifies. (The forgeries proper are
+    tests/test_attacks.py's.)"""
     prev = "0" * 64
     out_lines = []
-    for line in real["lines"]:
+    edited_at = None
+    for i, line in enumerate(real["lines"]):
         rec = json.loads(line)
         if rec["type"] == "position" and rec["index"] == 0:
-            rec["channels"]["X"]["mean"] += 100.0  # shifts the bias of every run
+            ch = rec["channels"]["X"]
+            ch["codes"] = [c + 100 for c in ch["codes"]]  # shifts the bias of every run
+            ch["mean"], ch["std"] = channel_stats(ch["codes"])
+            edited_at = i + 1 if edited_at is None else edited_at
         rec["prev"] = prev
         raw = canonical_bytes(rec)
         prev = sha256_hex(raw)
         out_lines.append(raw + b"\n")
+    assert edited_at is not None
+    work: Path = real["work"]
+    work.write_bytes(b"".join(out_lines))
+    read_journal(work)  # the chain and means hold
     code, out, err = replay(capsys, real, b"".join(out_lines))
-    assert code == 0, err
-    forged, sealed = json.loads(out), json.loads(real["passport"])
-    assert forged["traceability"]["journal_sha256"] != sealed["traceability"]["journal_sha256"]
+    assert code == 1 and out == ""
+    assert f"FAILED: signature: line {edited_at + 1} does not verify" in one_line(err), err
 
 
 GARBAGE = st.one_of(
@@ -660,24 +720,33 @@ def test_garbage_with_a_newline_after_the_end_names_the_line_after_it(
     # found by the fuzzing above: the torn-tail check ran first and named the last line
     n = len(real["lines"])
     code, out, err = replay(capsys, real, real["journal"] + b"x\ny")
-    expect_refused(real, code, out, err, n + 1, "after the 'end'")
-    edited = real["lines"][2].replace(b'"index":0', b'"index":7')
-    code, out, err = replay(capsys, real, b"".join([*real["lines"][:2], edited,
-                                                    *real["lines"][3:]]) + b"torn")
-    expect_refused(real, code, out, err, 4, "hash chain broken")
+    expect_refused(real, code, out, err, n + 1, "not JSON")
+    first = next(i for i, x in enumerate(real["lines"]) if b'"type":"position"' in x)
+    edited = real["lines"][first].replace(b'"index":0', b'"index":7')
+    assert edited != real["lines"][first]
+    code, out, err = replay(capsys, real, b"".join([*real["lines"][:first], edited,
+                                                    *real["lines"][first + 1:]]) + b"torn")
+    expect_refused(real, code, out, err, first + 2, "hash chain broken")
 
 
 def test_replay_of_files_that_are_not_journals(real: dict[str, Any],
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    for data in (b"\x00" * 100, b"\xef\xbb\xbf" + real["journal"], real["passport"],
-                 real["journal"].replace(b"\n", b"\r\n"), b"[" * 100000 + b"\n"):
+    for data in (b"\x00" * 100, b"\xef\xbb\xbf" + real["journal"], b"\xff\xfe\n",
+                 real["journal"].replace(b"\n", b"\r\n"), b"[" * 100000 + b"\n",
+                 b'{"seq":0,"n":1' + b"0" * 5000 + b"}\n"):
         code, out, err = replay(capsys, real, data)
         expect_refused(real, code, out, err, 1)
-    missing = real["work"].parent / "missing.jsonl"
+    work: Path = real["work"]
+    work.write_bytes(real["passport"])  # a passport is named as such: exit 2
+    code, out, err = run_cli(capsys, "replay", str(work))
+    assert code == 2 and out == "" and "a passport, not a journal" in one_line(err)
+    missing = work.parent / "missing.jsonl"
     code, out, err = run_cli(capsys, "replay", str(missing))
-    assert code == 2 and out == "" and "no such file" in one_line(err)
-    code, out, err = run_cli(capsys, "replay", str(real["work"].parent))
-    assert code == 2 and out == "" and "cannot read" in one_line(err)
+    assert code == 2 and out == "" and "UNREADABLE: " in one_line(err)
+    assert "no such file" in err
+    code, out, err = run_cli(capsys, "replay", str(work.parent))
+    assert code == 2 and out == "" and "UNREADABLE: " in one_line(err)
+    assert "cannot read" in err
 
 
 # =============================================================================================
@@ -776,7 +845,7 @@ def test_a_refused_serial_is_one_clean_line(scratch: Path,
 
 
 # =============================================================================================
-# Seals with a station key
+# A signed simulated lot
 
 
 @contextlib.contextmanager
@@ -787,180 +856,218 @@ def captured() -> Iterator[io.StringIO]:
 
 
 @pytest.fixture(scope="module")
-def keyed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """A keyed simulated acceptance: HARNESS_STATION_KEY set, everything it wrote and said."""
-    reports = tmp_path_factory.mktemp("keyed")
-    with pytest.MonkeyPatch.context() as mp, captured() as buf:
-        mp.setenv(KEY_ENV, KEY)
+def signed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A signed simulated acceptance (a journaled retry too): everything it wrote and said."""
+    reports = tmp_path_factory.mktemp("signed")
+    with captured() as buf:
         code = main(["accept", "--sim", "--sim-units", "1", "--reports-dir", str(reports),
-                     "--lot", "K1", "--sim-fault", "adc-nack@1:5"])  # a journaled retry too
+                     "--lot", "K1", "--sim-fault", "adc-nack@1:5"])
     output = buf.getvalue()
     assert code == 0, output
     folder = reports / "K1"
     passport = folder / "SIM-0001.passport.json"
-    assert json.loads(passport.read_bytes())["seal"].get("hmac_sha256"), "not keyed"
-    key_file = tmp_path_factory.mktemp("key") / "station.key"
-    key_file.write_text(KEY + "\n")
-    key_file.chmod(0o600)
+    keys = reports / ".sim-station-key"
+    assert json.loads(passport.read_bytes())["seal"]["algorithm"] == "ed25519"
     return Fixture(reports=reports, folder=folder, passport=passport, output=output,
-                   key_file=key_file)
+                   journal=folder / "SIM-0001.journal.jsonl", private=keys / "sim.key",
+                   pub=keys / "sim.pub.json")
 
 
-def key_forms(key: str) -> list[bytes]:
-    raw = key.encode()
-    return [raw, raw.hex().encode(), raw.hex().upper().encode(), key[:16].encode(),
-            key.encode("utf-16-le"), json.dumps(key).encode()]
+def private_forms(path: Path) -> list[bytes]:
+    """The private key as raw bytes, hex, base64, and the base64 body of its PEM."""
+    from cryptography.hazmat.primitives import serialization
+
+    pem = path.read_bytes()
+    key = serialization.load_pem_private_key(pem, password=None)
+    raw = key.private_bytes(serialization.Encoding.Raw, serialization.PrivateFormat.Raw,
+                            serialization.NoEncryption())
+    body = b"".join(x for x in pem.splitlines() if not x.startswith(b"-----"))
+    return [raw, raw.hex().encode(), raw.hex().upper().encode(), base64.b64encode(raw),
+            base64.b64encode(raw).rstrip(b"="), body]
 
 
-def assert_no_key(blob: bytes, where: str) -> None:
-    for form in key_forms(KEY):
+def assert_no_private_key(signed: dict[str, Any], blob: bytes, where: str) -> None:
+    for form in private_forms(signed["private"]):
         assert form not in blob, (where, form)
 
 
-def test_the_key_appears_nowhere_in_a_keyed_acceptance(keyed: dict[str, Any]) -> None:
-    assert "SIM-0001" in keyed["output"]  # the captured output is the run's
-    assert_no_key(keyed["output"].encode(), "output")
-    files = [p for p in keyed["reports"].rglob("*") if p.is_file()]
+def test_the_private_key_appears_nowhere_but_in_its_own_file(signed: dict[str, Any]) -> None:
+    assert "SIM-0001" in signed["output"]  # the captured output is the run's
+    assert_no_private_key(signed, signed["output"].encode(), "output")
+    files = [p for p in signed["reports"].rglob("*") if p.is_file() and p != signed["private"]]
     assert {p.suffix for p in files} >= {".json", ".jsonl", ".html"}
     for p in files:
-        assert_no_key(p.read_bytes(), str(p))
+        assert_no_private_key(signed, p.read_bytes(), str(p))
+    assert signed["private"].stat().st_mode & 0o077 == 0
 
 
-def verify(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+def verify(capsys: pytest.CaptureFixture[str], signed: dict[str, Any], *argv: str
+           ) -> tuple[int, str, str]:
     code, out, err = run_cli(capsys, "verify", *argv)
-    assert_no_key((out + err).encode(), "verify output")
+    assert_no_private_key(signed, (out + err).encode(), "verify output")
+    assert "Traceback" not in out + err
     return code, out, err
 
 
-def test_a_keyed_passport_verifies_with_the_key_file_or_the_environment(
-        keyed: dict[str, Any], capsys: pytest.CaptureFixture[str],
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delenv(KEY_ENV, raising=False)
-    passport = str(keyed["passport"])
-    code, out, _ = verify(capsys, passport, "--key-file", str(keyed["key_file"]))
-    assert code == 0 and out == f"{passport}: ok: sha256 and HMAC hold\n"
-    code, out, _ = verify(capsys, passport)  # no key: the sha256 alone, and it says so
-    assert code == 0 and out == (f"{passport}: ok: sha256 holds; HMAC NOT checked (no key "
-                                 f"given: --key-file or {KEY_ENV})\n")
-    monkeypatch.setenv(KEY_ENV, KEY)
-    code, out, _ = verify(capsys, passport)
-    assert code == 0 and out == f"{passport}: ok: sha256 and HMAC hold\n"
-    monkeypatch.setenv(KEY_ENV, OTHER_KEY)
-    code, out, _ = verify(capsys, passport)
-    assert code == 1 and "ALTERED: HMAC does not match" in out
+def test_the_signed_lot_verifies_file_by_file_and_as_a_lot(
+        signed: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = verify(capsys, signed, str(signed["folder"]))
+    assert code == 0 and err == "", out
+    lines = out.splitlines()
+    assert [line.split(": ok: ")[0] for line in lines] == [
+        str(signed["journal"]), str(signed["passport"]),
+        str(signed["folder"] / "lot.manifest.jsonl")], out
+    assert all(": ok: " in line for line in lines)
+    code, out, _ = verify(capsys, signed, str(signed["passport"]), "--trusted-keys",
+                          str(signed["pub"]))
+    assert code == 0 and out.startswith(f"{signed['passport']}: ok: PASS, signed by ")
 
 
-@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o660, 0o666])
-def test_a_key_file_others_can_read_is_refused(keyed: dict[str, Any], tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str],
-                                               monkeypatch: pytest.MonkeyPatch, mode: int) -> None:
-    monkeypatch.setenv(KEY_ENV, KEY)  # a readable key file is refused even with the env set
-    path = tmp_path / "open.key"
-    path.write_text(KEY + "\n")
-    path.chmod(mode)
-    code, out, err = verify(capsys, str(keyed["passport"]), "--key-file", str(path))
-    assert code == 2 and out == ""
-    one_line(err)
-    assert str(path) in err and f"{mode:03o}" in err
+def passport_bytes(signed: dict[str, Any]) -> bytes:
+    data: bytes = signed["passport"].read_bytes()
+    return data
 
 
-def test_bad_keys_from_the_environment_and_files(keyed: dict[str, Any], tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str],
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv(KEY_ENV, KEY[:15])  # too short
-    code, out, err = verify(capsys, str(keyed["passport"]))
-    assert code == 2 and out == "" and KEY_ENV in one_line(err)
-    assert KEY[:15] not in err
-    monkeypatch.delenv(KEY_ENV)
-    short = tmp_path / "short.key"
-    short.write_text(KEY[:10])
-    short.chmod(0o600)
-    code, out, err = verify(capsys, str(keyed["passport"]), "--key-file", str(short))
-    assert code == 2 and str(short) in one_line(err) and KEY[:10] not in err
-    code, out, err = verify(capsys, str(keyed["passport"]), "--key-file",
-                            str(tmp_path / "none.key"))
-    assert code == 2 and "cannot read" in one_line(err)
+HOSTILE_PASSPORTS: list[tuple[str, Callable[[bytes], bytes]]] = [
+    ("empty", lambda p: b""),
+    ("not-json", lambda p: b"{not json\n"),
+    ("utf16-bom", lambda p: b"\xff\xfe{}"),
+    ("utf8-bom", lambda p: b"\xef\xbb\xbf" + p),
+    ("non-utf8-in-a-string", lambda p: p.replace(b'"sim"', b'"s\xffm"', 1)),
+    ("lone-continuation-byte", lambda p: p[:100] + b"\x80" + p[100:]),
+    ("truncated", lambda p: p[:len(p) // 2]),
+    ("deep-arrays", lambda p: b"[" * 100000),
+    ("deep-objects", lambda p: b'{"a":' * 100000),
+    ("huge-integer", lambda p: b'{"seal":{},"n":1' + b"0" * 5000 + b"}\n"),
+    ("huge-integer-inside", lambda p: p.replace(b'"attempt":1', b'"attempt":1' + b"0" * 5000)),
+    ("null", lambda p: b"null\n"),
+    ("a-list", lambda p: b"[]\n"),
+    ("no-seal", lambda p: b"{}\n"),
+    ("NUL-bytes", lambda p: b"\x00" * 64),
+]
 
 
-def leaves(obj: Any, path: tuple[Any, ...] = ()) -> Iterator[tuple[Any, ...]]:
-    if isinstance(obj, dict):
-        for key, v in obj.items():
-            yield from leaves(v, (*path, key))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            yield from leaves(v, (*path, i))
-    else:
-        yield path
-
-
-@pytest.fixture(scope="module")
-def keyed_doc(keyed: dict[str, Any]) -> dict[str, Any]:
-    raw = keyed["passport"].read_bytes()
-    doc: dict[str, Any] = json.loads(raw)
-    return Fixture(raw=raw, doc=doc, leaves=[p for p in leaves(doc) if p[0] != "seal"])
+@pytest.mark.parametrize(("kind", "make"), HOSTILE_PASSPORTS, ids=[k for k, _ in HOSTILE_PASSPORTS])
+def test_malformed_passports_through_verify_and_report(
+        signed: dict[str, Any], scratch: Path, capsys: pytest.CaptureFixture[str], kind: str,
+        make: Callable[[bytes], bytes]) -> None:
+    """Where the signed passport belongs (its name, its lot folder), a malformed file is
+    UNREADABLE: exit 2, one line naming it, never a traceback; ``harness report`` refuses it in
+    one line too and writes no page."""
+    path = scratch / "K1" / "SIM-0001.passport.json"
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(make(passport_bytes(signed)))
+    code, out, err = verify(capsys, signed, str(path), "--trusted-keys", str(signed["pub"]))
+    assert code == 2 and err == "", (kind, out, err)
+    assert out.startswith(f"{path}: UNREADABLE: ") and out.count("\n") == 1, out
+    page = scratch / f"{kind}.html"
+    code, out, err = run_cli(capsys, "report", str(path), "-o", str(page), "--trusted-keys",
+                             str(signed["pub"]))
+    assert code == 2 and out == "", (kind, code, out, err[-300:])
+    assert str(path) in one_line(err) or "not a passport" in err, err
+    assert not page.exists()
 
 
 @fuzz(0.5)
 @given(st.data())
-def test_a_passport_resealed_without_the_key_is_refused(
-        keyed: dict[str, Any], keyed_doc: dict[str, Any], scratch: Path,
-        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+def test_a_byte_edit_of_a_signed_passport_never_verifies_nor_renders_clean(
+        signed: dict[str, Any], scratch: Path, capsys: pytest.CaptureFixture[str],
         data: st.DataObject) -> None:
-    """Edit anything (or nothing), reseal with the sha256 anyone can compute, and keep, drop or
-    invent an HMAC: with the key the forgery is ALTERED (exit 1), whatever was changed."""
-    monkeypatch.delenv(KEY_ENV, raising=False)
-    doc = json.loads(keyed_doc["raw"])  # a deep copy, faster than copy.deepcopy
-    edits = data.draw(st.lists(st.sampled_from(keyed_doc["leaves"]), max_size=3), label="edit")
-    for path in edits:
-        holder = doc
-        for step in path[:-1]:
-            holder = holder[step]
-        holder[path[-1]] = data.draw(st.one_of(
-            st.just("PASS"), st.integers(), st.floats(allow_nan=False, allow_infinity=False),
-            st.none(), st.text(max_size=5)), label=str(path))
-    old_mac = doc["seal"]["hmac_sha256"]
-    forged = seal(doc)  # plain sha256
-    how = data.draw(st.sampled_from(["drop", "keep", "zeros", "other-key", "garbage"]),
-                    label="hmac")
-    if how != "drop":
-        body = canonical_bytes({k: v for k, v in forged.items() if k != "seal"})
-        forged["seal"]["hmac_sha256"] = {
-            "keep": old_mac, "zeros": "0" * 64, "garbage": "not-hex",
-            "other-key": hmac.new(OTHER_KEY.encode(), body, hashlib.sha256).hexdigest(),
-        }[how]
-    path = scratch / "forged.passport.json"
-    path.write_bytes(canonical_bytes(forged) + b"\n")
-    unchanged = canonical_bytes({k: v for k, v in forged.items() if k != "seal"}) == \
-        canonical_bytes({k: v for k, v in keyed_doc["doc"].items() if k != "seal"})
-    code, out, err = verify(capsys, str(path), "--key-file", str(keyed["key_file"]))
-    if unchanged and how == "keep":  # nothing edited, the real HMAC kept: it is the original
-        assert code == 0, out
-        return
-    assert code == 1, (how, edits, out, err)
-    assert out.count("\n") == 1 and ": ALTERED: " in out and err == ""
-    assert check_file(path, KEY.encode()).state is SealState.ALTERED
+    raw = passport_bytes(signed)
+    pos = data.draw(st.integers(0, len(raw) - 1), label="pos")
+    new = data.draw(st.integers(0, 255).filter(lambda b: b != raw[pos]), label="byte")
+    path = scratch / "K1" / "SIM-0001.passport.json"
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(raw[:pos] + bytes([new]) + raw[pos + 1:])
+    code, out, err = verify(capsys, signed, str(path), "--trusted-keys", str(signed["pub"]))
+    assert code in (1, 2) and err == "" and out.count("\n") == 1, (pos, new, out)
+    assert out.startswith(f"{path}: {'FAILED' if code == 1 else 'UNREADABLE'}: ")
+    code, out, err = run_cli(capsys, "report", str(path), "-o", str(scratch / "edited.html"),
+                             "--trusted-keys", str(signed["pub"]))
+    assert code in (1, 2) and "Traceback" not in err, (pos, new, err[-300:])
 
 
-def test_no_output_of_a_verify_or_replay_shows_the_key(keyed: dict[str, Any],
-                                                       capsys: pytest.CaptureFixture[str],
-                                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv(KEY_ENV, KEY)
-    code, out, err = run_cli(capsys, "replay", str(keyed["folder"] / "SIM-0001.journal.jsonl"))
-    assert code == 0, err
-    assert_no_key((out + err).encode(), "replay")
-    code, out, err = verify(capsys, str(keyed["passport"]), str(keyed["folder"] / "missing.json"),
-                            str(keyed["folder"] / "SIM-0001.journal.jsonl"))
-    assert code == 2
-    assert os.environ[KEY_ENV] == KEY  # the test saw the key it looks for
+HOSTILE_KEYS: list[tuple[str, bytes]] = [
+    ("empty", b""),
+    ("not-json", b"{not json"),
+    ("non-utf8", b"\xff\xfe{}"),
+    ("deep", b"[" * 100000),
+    ("huge-integer", b'{"format":1' + b"0" * 5000 + b"}"),
+    ("a-list", b"[]"),
+    ("wrong-format", b'{"format":"pgp","algorithm":"ed25519"}'),
+    ("short-key", b'{"format":"accel-passport-public-key/1","algorithm":"ed25519",'
+                  b'"public_key":"AAAA","key_id":"ed25519:0000000000000000","station_id":"sim"}'),
+]
 
 
-def test_a_replay_of_a_keyed_journal_is_sealed_with_the_key(
-        keyed: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    journal = keyed["folder"] / "SIM-0001.journal.jsonl"
-    out_path = tmp_path / "replayed.passport.json"
-    code, _, err = run_cli(capsys, "replay", str(journal), "-o", str(out_path), "--key-file",
-                           str(keyed["key_file"]))
-    assert code == 0, err
-    code, out, _ = verify(capsys, "--key-file", str(keyed["key_file"]), str(out_path))
-    assert code == 0 and ": ok: sha256 and HMAC hold" in out
-    assert_no_key(out_path.read_bytes(), "replayed passport")
+@pytest.mark.parametrize(("kind", "content"), HOSTILE_KEYS, ids=[k for k, _ in HOSTILE_KEYS])
+def test_hostile_trusted_key_files_are_one_line(
+        signed: dict[str, Any], scratch: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch, kind: str, content: bytes) -> None:
+    bad = scratch / f"{kind}.pub.json"
+    bad.write_bytes(content)
+    code, out, err = verify(capsys, signed, str(signed["passport"]), "--trusted-keys", str(bad))
+    assert code == 2 and out == "" and str(bad) in one_line(err), (kind, err)
+    monkeypatch.setenv("HARNESS_TRUSTED_KEYS", str(bad))
+    code, out, err = verify(capsys, signed, str(signed["passport"]))
+    assert code == 2 and out == "" and str(bad) in one_line(err), (kind, err)
+
+
+def test_a_trusted_key_whose_id_is_not_its_key_is_refused(
+        signed: dict[str, Any], scratch: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    doc = json.loads(signed["pub"].read_bytes())
+    doc["key_id"] = "ed25519:" + "0" * 16
+    bad = scratch / "renamed.pub.json"
+    bad.write_bytes(canonical_bytes(doc))
+    code, out, err = verify(capsys, signed, str(signed["passport"]), "--trusted-keys", str(bad))
+    assert code == 2 and out == "" and "key_id: does not match" in one_line(err)
+    empty = scratch / "no-keys"
+    empty.mkdir(exist_ok=True)
+    code, out, err = verify(capsys, signed, str(signed["passport"]), "--trusted-keys",
+                            str(empty))
+    assert code == 2 and out == "" and "no *.pub.json file" in one_line(err)
+
+
+def test_hostile_private_key_files_for_replay_are_one_line(
+        signed: dict[str, Any], scratch: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    folder = scratch / "private"
+    folder.mkdir(exist_ok=True)
+    readable = folder / "readable.key"
+    readable.write_bytes(signed["private"].read_bytes())
+    readable.chmod(0o644)
+    not_pem = folder / "not-pem.key"
+    not_pem.write_bytes(b"\xff\xfe" + b"[" * 1000)
+    not_pem.chmod(0o600)
+    other = folder / "other.key"
+    other.write_bytes(Ed25519PrivateKey.generate().private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption()))
+    other.chmod(0o600)
+    expect = {readable: "readable by others (mode 644)", not_pem: "not an Ed25519 private key",
+              folder / "missing.key": "cannot read", folder: "cannot read",
+              other: "but the journal was signed by"}
+    for key, what in expect.items():
+        out_path = scratch / "K1" / "replayed.passport.json"
+        code, out, err = run_cli(capsys, "replay", str(signed["journal"]), "--key-file",
+                                 str(key), "-o", str(out_path))
+        assert code == 2 and out == "" and what in one_line(err), (key, err)
+        assert_no_private_key(signed, err.encode(), "replay error")
+        assert not out_path.exists()
+
+
+def test_a_replay_of_a_signed_journal_is_signed_by_its_station_and_never_replaces(
+        signed: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out_path = tmp_path / "K1" / "SIM-0001.passport.json"
+    out_path.parent.mkdir()
+    code, out, err = run_cli(capsys, "replay", str(signed["journal"]), "-o", str(out_path))
+    assert code == 0 and out == f"{out_path}: PASS\n", err
+    assert_no_private_key(signed, out_path.read_bytes() + (out + err).encode(), "replay")
+    code, out, _ = verify(capsys, signed, "--trusted-keys", str(signed["pub"]), str(out_path))
+    assert code == 0 and ": ok: PASS, signed by " in out
+    again = out_path.read_bytes()
+    code, out, err = run_cli(capsys, "replay", str(signed["journal"]), "-o", str(out_path))
+    assert code == 2 and out == "" and "exists already" in one_line(err)
+    assert out_path.read_bytes() == again
