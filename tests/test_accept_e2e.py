@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from harness.cli import main
-from harness.station.schema import validate_passport
 from harness.station.keys import TrustStore
+from harness.station.schema import validate_passport
 from harness.station.verify import verify_passport
 
 

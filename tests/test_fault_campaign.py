@@ -13,7 +13,8 @@ is checked for every row:
 - nothing lost: the journal verifies (hash chain), and its position records are exactly the
   positions completed before the injection point (all 364 when the run went on to the end);
 - the stage simulator's table is at rest after the acquisition ended;
-- the passport and the journal verify (signature, names, verdict, spec hash; chain, signatures, means).
+- the passport and the journal verify (signature, names, verdict, spec hash; chain,
+  signatures, means).
 
 The rows run in two spawned worker processes (about 50 s of CPU, 70–90 s of wall time on a
 shared 2-core machine: reply timeouts are real time). The Zaber rows use the default

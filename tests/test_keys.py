@@ -86,18 +86,10 @@ def test_a_bad_public_key_file_is_one_line_naming_the_field(change: Any, why: st
 
 
 def test_a_trust_store_folder_needs_key_files(tmp_path: Path) -> None:
-    with pytest.raises(InputError, match="no \\*.pub.json file"):
+    with pytest.raises(InputError, match=r"no \*\.pub\.json file"):
         load_trust_store([tmp_path])
     with pytest.raises(InputError, match="no such file"):
         load_trust_store([tmp_path / "missing"])
-
-
-def _signed_passport(tmp_path: Path, signer: Signer, station: str, *, at_ms: int) -> Path:
-    """A minimal real passport of the simulated acceptance, re-signed by ``signer`` as
-    ``station`` (a real station) at ``at_ms``."""
-    lot = tmp_path / "L"
-    lot.mkdir(exist_ok=True)
-    return _write(lot / "SIM-0001.passport.json", signer, station, at_ms)
 
 
 @pytest.fixture(scope="module")
@@ -151,8 +143,7 @@ def test_trusted_keys_from_the_option_or_the_environment(
     lot = tmp_path / "L"
     lot.mkdir()
     passport = _write(lot / "SIM-0001.passport.json", load_signer(private), "st1",
-                      int(_pub(public)["not_before_utc"][:4] == "2026") * 0 + 1_900_000_000_000,
-                      accepted)
+                      1_900_000_000_000, accepted)
     monkeypatch.delenv(TRUST_ENV, raising=False)
     assert main(["verify", str(passport)]) == 1
     assert f"untrusted key id {key_id}" in capsys.readouterr().out

@@ -6,7 +6,6 @@ be built is one line too, reported by one test, not by every test of every unit.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time

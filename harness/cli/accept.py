@@ -310,12 +310,11 @@ def run_report(args: argparse.Namespace) -> int:
             raise InputError(f"{path}: {JOURNAL_NOT_PASSPORT}")
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:  # also deep nesting, huge ints
             raise InputError(f"{path}: cannot read a passport ({exc.__class__.__name__})"
                              ) from None
-        if found.code != 0:
-            problems[str(doc.get("unit", path.name)) if isinstance(doc, dict) else path.name] = \
-                f"{path.name}: {'; '.join(found.problems)}"
+        if found.code != 0:  # by file: each attempt of a unit has its own banner
+            problems[path.name] = f"{path.name}: {'; '.join(found.problems)}"
         docs.append(doc)
     try:
         if len(docs) == 1:

@@ -187,7 +187,11 @@ def verify_journal(path: Path, trust: TrustStore) -> Finding:
     try:
         journal = read_journal(path)
     except JournalError as exc:
-        found.fail(str(exc).removeprefix(f"{path}: "), UNREADABLE if exc.line == 0 else FAILED)
+        what = str(exc).removeprefix(f"{path}: ")
+        if exc.line == 0:  # the file could not be read at all
+            found.fail(what.removeprefix("line 0: "), UNREADABLE)
+        else:
+            found.fail(what)
         return found
     start = journal.start
     for problem in check_journal_signatures(journal, _trust_for(path, trust)):
