@@ -275,9 +275,9 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
                        "computed from (cut or edited after sealing, or a --resume still to "
                        "finish)")
                 found.fail(why)
-                for f in findings:
-                    if f.path == journal:
-                        f.fail(why)
+                for other in findings:
+                    if other.path == journal:
+                        other.fail(why)
     for p in files:
         if p.name not in listed:
             found.fail(f"unlisted: {p.name} is not in the lot's manifest")
