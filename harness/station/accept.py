@@ -18,6 +18,7 @@ Interruptions and faults (the guarantees the tests in ``tests/test_interruptions
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import signal
 import subprocess
@@ -104,8 +105,6 @@ class UnitOutcome:
     error: str | None = None
     #: the unit's journal could not be written (the message names the file and errno meaning)
     storage_error: str | None = None
-    #: the passport replaces the attempt's INCOMPLETE or ERROR one (a resumed attempt)
-    supersedes: bool = False
 
 
 def passport_for_journal(path: Path, *, allow_torn_tail: bool = False) -> dict[str, Any]:
@@ -464,15 +463,20 @@ def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: st
     for u in units:
         if u not in writers:  # sealed from its complete journal
             doc = passport_for_journal(paths[u].journal)
-            outcomes.append(UnitOutcome(u, paths[u], doc, "complete"))
+            outcomes.append(UnitOutcome(u, _named_by(paths[u], doc), doc, "complete"))
             continue
         fault = writers[u].fault
         if fault is not None:
             doc = _storage_passport(paths[u].journal, fault, station.clock.now())
-            outcomes.append(UnitOutcome(u, paths[u], doc, "error", fault, storage_error=fault,
-                                        supersedes=starts[u].supersedes))
+            outcomes.append(UnitOutcome(u, _named_by(paths[u], doc), doc, "error", fault,
+                                        storage_error=fault))
             continue
         doc = passport_for_journal(paths[u].journal)
-        outcomes.append(UnitOutcome(u, paths[u], doc, status, error,
-                                    supersedes=starts[u].supersedes))
+        outcomes.append(UnitOutcome(u, _named_by(paths[u], doc), doc, status, error))
     return outcomes
+
+
+def _named_by(paths: UnitPaths, doc: Mapping[str, Any]) -> UnitPaths:
+    """The paths of the passport the journal's state gives (its ``resumed`` count)."""
+    resumed = doc.get("resumed", paths.resumed)
+    return dataclasses.replace(paths, resumed=resumed if isinstance(resumed, int) else 0)

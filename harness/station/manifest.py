@@ -4,7 +4,8 @@ One canonical JSON line per event, hash-chained like a journal (``seq``, ``prev`
 signed by the station (``key_id``, ``signature`` over the line without its signature):
 
 - ``started``: an attempt's journal was created (unit, attempt, journal file name);
-- ``sealed``: its passport was written (verdict, passport file name and SHA-256).
+- ``sealed``: a passport of it was written (verdict, passport file name and SHA-256): one per
+  state of its journal, the first and each after a ``--resume``.
 
 So a journal or passport deleted, replaced or added behind the harness's back is found by
 ``harness verify`` of the lot folder; the attempt a unit stands on is its highest sealed one.
@@ -54,8 +55,9 @@ class Manifest:
     def latest(self, unit: str) -> int:
         return max((int(e["attempt"]) for e in self.of_unit(unit)), default=0)
 
-    def sealed(self) -> dict[tuple[str, int], dict[str, Any]]:
-        return {(e["unit"], int(e["attempt"])): e for e in self.lines if e["event"] == "sealed"}
+    def sealed(self) -> dict[str, dict[str, Any]]:
+        """The ``sealed`` lines by passport file name."""
+        return {str(e["passport"]): e for e in self.lines if e["event"] == "sealed"}
 
     def started(self) -> dict[tuple[str, int], dict[str, Any]]:
         return {(e["unit"], int(e["attempt"])): e for e in self.lines if e["event"] == "started"}
@@ -63,8 +65,8 @@ class Manifest:
     def current(self) -> dict[str, int]:
         """Per unit, the attempt it stands on: its highest sealed one."""
         out: dict[str, int] = {}
-        for unit, attempt in self.sealed():
-            out[unit] = max(out.get(unit, 0), attempt)
+        for e in self.sealed().values():
+            out[e["unit"]] = max(out.get(e["unit"], 0), int(e["attempt"]))
         return out
 
 

@@ -186,6 +186,9 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
         "unit": start["unit"],
         "lot": start["lot"],
         "attempt": start["attempt"],
+        # a continued journal's passports are named by it (<unit>.resumed-K.passport.json)
+        "resumed": sum(1 for r in journal.records
+                       if r["type"] == "event" and r.get("kind") == "resume"),
         "product": spec.product,
         "verdict": verdict,
         "verdict_reason": reason,

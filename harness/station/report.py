@@ -250,6 +250,16 @@ def attempt_of(doc: Mapping[str, Any]) -> int:
     return attempt if type(attempt) is int and attempt >= 1 else 1
 
 
+def resumed_of(doc: Mapping[str, Any]) -> int:
+    """How many times the passport's attempt had been resumed when it was sealed (0)."""
+    resumed = doc.get("resumed")
+    return resumed if type(resumed) is int and resumed >= 0 else 0
+
+
+def _order(doc: Mapping[str, Any]) -> tuple[int, int]:
+    return attempt_of(doc), resumed_of(doc)
+
+
 def unit_page(doc: dict[str, Any], seal_problem: str | None = None) -> str:
     """The HTML page of one unit's passport; ``seal_problem`` (why the seal does not hold)
     puts a banner at the top."""
@@ -302,8 +312,8 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
     for d in docs:
         by_unit.setdefault(str(d["unit"]), []).append(d)
     for attempts in by_unit.values():
-        attempts.sort(key=attempt_of)
-    current = {u: attempt_of(a[-1]) for u, a in by_unit.items()}
+        attempts.sort(key=_order)
+    current = {u: _order(a[-1]) for u, a in by_unit.items()}
     counts: dict[str, int] = {}
     for attempts in by_unit.values():
         verdict = str(attempts[-1]["verdict"])
@@ -347,15 +357,22 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
     return "\n".join(parts)
 
 
-def _lot_rows(d: Mapping[str, Any], unit: str, current: int,
+def _lot_rows(d: Mapping[str, Any], unit: str, current: tuple[int, int],
               problems: Mapping[str, str]) -> list[str]:
-    """The lot table's rows of one attempt: one per axis, unit and attempt cells spanning."""
+    """The lot table's rows of one passport: one per axis, unit and attempt cells spanning."""
     from harness.station.attempts import file_name
 
-    attempt = attempt_of(d)
-    is_current = attempt == current
-    page = file_name(unit, attempt, "html")
-    broken = unit in problems or file_name(unit, attempt, "passport") in problems
+    attempt, resumed = _order(d)
+    is_current = (attempt, resumed) == current
+    page = file_name(unit, attempt, "html", resumed)
+    broken = unit in problems or file_name(unit, attempt, "passport", resumed) in problems
+    label = f"{attempt}" + (f", resumed {resumed}" if resumed else "")
+    if is_current:
+        note = "<b>(current)</b>"
+    elif attempt == current[0]:
+        note = f"(resumed: see resumed {current[1]})"
+    else:
+        note = f"(retested: attempt {current[0]})"
     axes = list(d["axes"].items())
     rows = []
     for i, (axis, entry) in enumerate(axes):
@@ -370,8 +387,7 @@ def _lot_rows(d: Mapping[str, Any], unit: str, current: int,
         head = "" if i else (
             f"<td{span} style='text-align:left'><a href='{_e(page)}'>{_e(unit)}</a>"
             + (" <b class='FAIL'>seal does not hold</b>" if broken else "")
-            + f"</td><td class='l attempt'{span}>{attempt} "
-            + ("<b>(current)</b>" if is_current else f"(retested: attempt {current})")
+            + f"</td><td class='l attempt'{span}>{label} {note}"
             + f"</td><td class='{d['verdict']}'{span}>{d['verdict']}</td>")
         cls = "" if is_current else " class='earlier'"
         rows.append(f"<tr{cls}>{head}<td class='l'>{_e(axis)}</td><td class='{av}'>{av}</td>"

@@ -173,11 +173,9 @@ def write_atomic(path: Path, data: bytes, *, replace: bool = True) -> None:
         raise StorageError(f"{path}: cannot write ({exc.strerror})") from None
 
 
-def write_passport(path: Path, document: dict[str, Any], signer: Signer, *,
-                   supersede: bool = False) -> dict[str, Any]:
-    """Sign and write a passport atomically. A file there is never replaced, except with
-    ``supersede``: the INCOMPLETE or ERROR passport of an attempt that ``--resume`` continued.
-    Returns the sealed document."""
+def write_passport(path: Path, document: dict[str, Any], signer: Signer) -> dict[str, Any]:
+    """Sign and write a passport atomically; never replaces a file (a sealed passport is never
+    replaced: :class:`ExistsError`). Returns the sealed document."""
     sealed = seal(document, signer)
-    write_atomic(path, canonical_bytes(sealed) + b"\n", replace=supersede)
+    write_atomic(path, canonical_bytes(sealed) + b"\n", replace=False)
     return sealed

@@ -27,7 +27,7 @@ from typing import Any
 
 from harness.core.errors import HarnessError
 from harness.station.attempts import file_name, parse_file_name
-from harness.station.canonical import file_sha256
+from harness.station.canonical import file_sha256, sha256_hex
 from harness.station.journal import Journal, JournalError, head_message, read_journal
 from harness.station.keys import PublicKey, TrustStore, sim_trust
 from harness.station.manifest import MANIFEST_NAME, ManifestError, read_manifest, signed_bytes
@@ -82,14 +82,17 @@ def _key_problem(key: PublicKey | None, key_id: Any, station_id: Any, simulated:
     return None if valid is None else f"signature: {valid}"
 
 
-def _names(found: Finding, path: Path, unit: Any, lot: Any, attempt: Any, kind: str) -> None:
+def _names(found: Finding, path: Path, unit: Any, lot: Any, attempt: Any, kind: str,
+           resumed: Any = 0) -> None:
     parsed = parse_file_name(path.name)
     if parsed is None or parsed.kind != kind:
-        found.fail(f"names: file name {path.name!r} is not <unit>[.attempt-N].{kind} file's")
-    elif parsed.unit != unit or parsed.attempt != attempt:
-        expected = file_name(str(unit), attempt if isinstance(attempt, int) else 1, kind)
-        found.fail(f"names: the file says unit {str(unit)[:40]} attempt {attempt}, its name "
-                   f"{path.name} (expected {expected})")
+        found.fail(f"names: file name {path.name!r} is not a <unit>[.attempt-N] {kind} name")
+    elif parsed.unit != unit or parsed.attempt != attempt or parsed.resumed != resumed:
+        expected = file_name(str(unit), attempt if type(attempt) is int else 1, kind,
+                             resumed if type(resumed) is int else 0)
+        found.fail(f"names: the file says unit {str(unit)[:40]} attempt {attempt}"
+                   + (f" resumed {resumed}" if resumed else "")
+                   + f", its name is {path.name} (expected {expected})")
     folder = path.resolve().parent.name
     if folder != lot:
         found.fail(f"names: lot {str(lot)[:40]}, but the file is in folder {folder}")
@@ -127,7 +130,8 @@ def verify_passport(path: Path, trust: TrustStore) -> Finding:
         problem = f"signature: does not verify under key {key.key_id} (altered after signing)"
     if problem is not None:
         found.fail(problem)
-    _names(found, path, doc.get("unit"), doc.get("lot"), doc.get("attempt"), "passport")
+    _names(found, path, doc.get("unit"), doc.get("lot"), doc.get("attempt"), "passport",
+           doc.get("resumed"))
     wrong = verdict_from_checks(doc)
     if wrong is not None:
         found.fail(f"verdict: {wrong}")
@@ -256,9 +260,8 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
         listed.add(str(line["journal"]))
         if not (folder / str(line["journal"])).exists():
             found.fail(f"missing: journal {line['journal']} of {unit} attempt {attempt}")
-    sealed = manifest.sealed()
-    for (unit, attempt), line in sealed.items():  # the last seal of an attempt counts
-        name = str(line["passport"])
+    for name, line in manifest.sealed().items():
+        unit, attempt = line["unit"], line["attempt"]
         listed.add(name)
         path = folder / name
         if not path.exists():
@@ -269,11 +272,10 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
                        f"{attempt}")
         else:
             journal = folder / file_name(unit, attempt, "journal")
-            claimed = _obj(_read_json(path), "traceability").get("journal_sha256")
-            if journal.exists() and file_sha256(journal) != claimed:
+            claimed = _obj(_read_json(path), "traceability")
+            if journal.exists() and not _computed_from(journal, claimed):
                 why = (f"changed: journal {journal.name} is not the one passport {name} was "
-                       "computed from (cut or edited after sealing, or a --resume still to "
-                       "finish)")
+                       "computed from (cut or edited after sealing)")
                 found.fail(why)
                 for other in findings:
                     if other.path == journal:
@@ -287,6 +289,34 @@ def verify_lot(folder: Path, trust: TrustStore) -> list[Finding]:
         found.summary = (f"{n_attempts} attempts of {len(current)} sealed units, every file "
                          "present and listed, every line signed")
     return [*findings, found]
+
+
+def _computed_from(journal: Path, trace: dict[str, Any]) -> bool:
+    """Whether ``journal`` begins with the journal a passport was computed from: the bytes up to
+    the signature that covers its ``journal_records`` records hash to its ``journal_sha256``
+    (a resumed journal grows on after its earlier passports)."""
+    records, claimed = trace.get("journal_records"), trace.get("journal_sha256")
+    try:
+        data = journal.read_bytes()
+    except OSError:
+        return False
+    if type(records) is not int or not isinstance(claimed, str):
+        return False
+    if file_sha256(journal) == claimed:
+        return True
+    seen = 0
+    offset = 0
+    for raw in data.split(b"\n")[:-1]:
+        offset += len(raw) + 1
+        # canonical JSON sorts keys: a sig record's line, and only its, begins with key_id
+        if raw.startswith(b'{"key_id":') and b'"type":"sig"' in raw:
+            if seen == records:
+                return sha256_hex(data[:offset]) == claimed
+        else:
+            seen += 1
+            if seen > records:
+                return False
+    return False
 
 
 def _read_json(path: Path) -> Any:
