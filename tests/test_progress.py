@@ -36,6 +36,7 @@ from harness.station.progress import (
     display_for,
     next_remaining_s,
 )
+from tests.journal_helpers import new_signer
 
 TABLE = TableConfig(min_deg=0.0, max_deg=90.0, max_speed_deg_s=30.0, accel_deg_s2=120.0,
                     in_position_s=0.05)
@@ -180,7 +181,8 @@ def _sim_reports(tmp: Path, runs: int, units: int, mountings: tuple[str, ...] = 
     cfg = parse_station(table, "simulated station", "0" * 64, tmp)
     serials = [u.serial for u in sim.units]
     station = build_station(cfg, serials, operator=ScriptedOperator({"remount": "ok"}), sim=sim)
-    writers = {s: JournalWriter.create(tmp / f"{s}.journal.jsonl", {"unit": s})
+    signer = new_signer(simulated=True)
+    writers = {s: JournalWriter.create(tmp / f"{s}.journal.jsonl", {"unit": s}, signer)
                for s in serials}
     reports: list[Progress] = []
     try:

@@ -19,6 +19,7 @@ from harness.station.build import build_station
 from harness.station.config import PlanConfig, TableConfig, parse_station
 from harness.station.journal import JournalWriter
 from harness.station.preflight import SIM_SPEC
+from tests.journal_helpers import new_signer
 
 TABLE = TableConfig(min_deg=0.0, max_deg=90.0, max_speed_deg_s=30.0, accel_deg_s2=120.0,
                     in_position_s=0.05)
@@ -93,7 +94,8 @@ def _sim_plate(units: int, plan: dict[str, object], rate: int, tmp: Path, runs: 
     cfg = parse_station(table, "simulated station", "0" * 64, tmp)
     serials = [u.serial for u in sim.units]
     station = build_station(cfg, serials, operator=sim.operator, sim=sim)
-    writers = {s: JournalWriter.create(tmp / f"{s}.journal.jsonl", {"unit": s})
+    signer = new_signer(simulated=True)
+    writers = {s: JournalWriter.create(tmp / f"{s}.journal.jsonl", {"unit": s}, signer)
                for s in serials}
     try:
         run_acquisition(station, writers)
