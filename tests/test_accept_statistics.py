@@ -64,6 +64,7 @@ from harness.station.build import build_station
 from harness.station.canonical import canonical_bytes, sha256_hex
 from harness.station.config import load_product_spec, parse_station
 from harness.station.preflight import SIM_SPEC
+from tests.journal_helpers import new_signer
 
 pytestmark = pytest.mark.slow
 
@@ -159,7 +160,7 @@ def run_plate_statistics(seed: int) -> tuple[float, list[UnitResult]]:
                                 operator_name="simulated operator", sim=sim)
         try:
             outcomes = run_plate(station, load_product_spec(cfg.product_spec), serials,
-                                 f"STATS-{seed}", root)
+                                 f"STATS-{seed}", root, signer=new_signer(simulated=True))
         finally:
             station.close()
     results = []

@@ -1,7 +1,9 @@
 """Interrupted acceptances, in real subprocesses with the simulated clock paced against real time
 (``--sim-time-scale``): SIGKILL mid-run leaves journals that verify up to their last line and
-``--resume`` finishes them with the numbers of an uninterrupted run; SIGINT and SIGTERM stop the
-stage, end every journal "aborted", and leave sealed INCOMPLETE passports, exit code 2."""
+``--resume`` finishes them from their last signature with the numbers of an uninterrupted run;
+a kill once the journals have ended leaves them complete and unsealed, and ``--resume`` seals
+them; SIGINT and SIGTERM stop the stage, end every journal "aborted", and leave signed INCOMPLETE
+passports, exit code 2."""
 
 from __future__ import annotations
 
@@ -16,9 +18,10 @@ from typing import Any
 
 import pytest
 
-from harness.station.journal import read_journal
+from harness.station.journal import parse_journal, read_journal
+from harness.station.keys import TrustStore
 from harness.station.schema import validate_passport
-from harness.station.seal import SealState, check_file
+from harness.station.verify import OK, verify_journal, verify_lot, verify_passport
 
 UNITS = ("SIM-0001", "SIM-0002")
 POSITIONS = 91  # the simulated plan: 0…90° in 1° steps
@@ -92,6 +95,22 @@ def _no_temp_files(folder: Path) -> None:
     assert [p.name for p in folder.iterdir() if p.name.endswith(".tmp")] == []
 
 
+#: No key but the simulated station's own, which a simulated reports root trusts by itself.
+NO_KEYS = TrustStore()
+
+
+def _verifies(path: Path) -> None:
+    """The passport or journal verifies under the simulated station's key of its reports root."""
+    found = (verify_journal if path.name.endswith(".journal.jsonl") else verify_passport)(
+        path, NO_KEYS)
+    assert found.code == OK, found.line()
+
+
+def _lot_verifies(folder: Path) -> None:
+    findings = verify_lot(folder, NO_KEYS)
+    assert findings and all(f.code == OK for f in findings), [f.line() for f in findings]
+
+
 def test_sigkill_mid_run_then_resume_repeats_nothing_and_matches_an_uninterrupted_run(
         tmp_path: Path) -> None:
     lot, seed = "K", "7"
@@ -124,15 +143,21 @@ def _kill_resume_and_compare(tmp_path: Path, ref_dir: Path, lot: str, common: li
     finally:
         if proc.poll() is None:
             proc.kill()
-    # every journal verifies up to its last complete line (a torn last line is allowed) and
-    # kept every position that was on disk when the poll decided to kill
+    # every journal verifies up to its last complete line (a torn last line is allowed), and
+    # its signed part — what --resume keeps — holds every position that was on disk when the
+    # poll decided to kill (each position is signed before its fsync)
     kept: dict[str, int] = {}
+    at_kill: dict[Path, bytes] = {}
     for j, unit in zip(journals, UNITS, strict=True):
+        data = j.read_bytes()
         journal = read_journal(j, allow_torn_tail=True)
         assert journal.end is None  # killed: no end record
-        runs_done = journal.completed_runs()
+        at_kill[j] = data[:journal.signed_bytes]
+        signed = parse_journal(str(j), at_kill[j])
+        assert signed.records == journal.records[:len(signed.records)]
+        runs_done = signed.completed_runs()
         assert runs_done in ([0], [0, 1])  # the kill landed in run 2 (or, at worst, 3)
-        positions = [r for r in journal.records if r["type"] == "position"]
+        positions = [r for r in signed.records if r["type"] == "position"]
         kept[unit] = len(positions)
         assert len(positions) >= POSITIONS + seen[j]
         in_kill_run = [p["index"] for p in positions if p["run"] == len(runs_done)]
@@ -147,9 +172,12 @@ def _kill_resume_and_compare(tmp_path: Path, ref_dir: Path, lot: str, common: li
     assert straight.wait(timeout=120) == 0, straight_out.read_text() + straight_err.read_text()
     assert not stale.exists()
     _no_temp_files(folder)
+    _lot_verifies(folder)  # journals, passports and the manifest: all signed, all there
     for j, unit in zip(journals, UNITS, strict=True):
         journal = read_journal(j)  # now complete, and it verifies strictly
         assert journal.end is not None and journal.end["status"] == "complete"
+        # continued from the kill's last signature: every signed byte kept as it was
+        assert j.read_bytes().startswith(at_kill[j])
         starts = Counter(r["run"] for r in journal.of_type("run_start"))
         ends = Counter(r["run"] for r in journal.of_type("run_end"))
         killed_run = next(r for r, n in starts.items() if n == 2)
@@ -196,6 +224,71 @@ def test_resume_after_a_kill_between_two_units_run_ends_repeats_no_unit_s_comple
     assert _positions_in_run(list(first.records), 1) == POSITIONS
     for journal in (first, again):
         assert Counter(r["run"] for r in journal.of_type("run_end")) == {r: 1 for r in range(4)}
+
+
+def _acquire_without_sealing(reports: Path, lot: str, *, units: int, seed: int, runs: int
+                             ) -> None:
+    """What a kill -9 at the moment the journals end leaves: the plate acquired through
+    ``run_plate`` on the simulated station ``harness accept --sim`` builds (same seed, plan and
+    key), every journal ended complete and signed, and no passport, page or ``sealed``
+    manifest line — the plugin's sealing never runs."""
+    from drivers.registry import build_sim_station, sim_serial
+    from harness.station.accept import run_plate
+    from harness.station.build import build_station
+    from harness.station.config import load_product_spec, parse_station
+    from harness.station.keys import sim_signer
+    from harness.station.preflight import SIM_SPEC
+
+    sim = build_sim_station(n_units=units, seed=seed, use_pty=False)
+    table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(reports), runs=runs,
+                              data_rate_sps=8)
+    cfg = parse_station(table, "simulated station", "0" * 64, reports)
+    serials = [sim_serial(i) for i in range(units)]
+    station = build_station(cfg, serials, operator=sim.operator,
+                            operator_name="simulated operator", sim=sim)
+    try:
+        outcomes = run_plate(station, load_product_spec(SIM_SPEC), serials, lot, reports,
+                             signer=sim_signer(reports.resolve()))
+    finally:
+        station.close()
+    assert [o.status for o in outcomes] == ["complete"] * units
+
+
+def test_resume_after_a_kill_once_the_journals_ended_seals_them_as_an_uninterrupted_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from harness.cli import main
+
+    lot, args = "J", ["accept", "--sim", "--sim-units", "1", "--runs", "2", "--sim-seed", "7"]
+    killed, ref = tmp_path / "killed", tmp_path / "ref"
+    killed.mkdir()
+    ref.mkdir()
+    _acquire_without_sealing(killed, lot, units=1, seed=7, runs=2)
+    folder = killed / lot
+    journal = folder / "SIM-0001.journal.jsonl"
+    data = journal.read_bytes()
+    ended = read_journal(journal)
+    assert ended.end is not None and ended.end["status"] == "complete" and ended.unsigned == 0
+    _verifies(journal)
+    assert sorted(p.name for p in folder.iterdir()) == ["SIM-0001.journal.jsonl",
+                                                         "lot.manifest.jsonl"]
+    # a plain rerun does not retest over the unsealed attempt: it names --resume
+    assert main([*args, "--reports-dir", str(killed), "--lot", lot]) == 2
+    err = capsys.readouterr().err
+    assert "complete but its passport was never sealed" in err and "--resume" in err, err
+    assert main([*args, "--reports-dir", str(killed), "--lot", lot, "--resume"]) == 0, \
+        capsys.readouterr()
+    assert main([*args, "--reports-dir", str(ref), "--lot", lot]) == 0, capsys.readouterr()
+    capsys.readouterr()
+    # sealed from the journal as it was: nothing measured again, no second attempt
+    assert journal.read_bytes() == data
+    assert list(folder.glob("*.attempt-*")) == []
+    doc = json.loads((folder / "SIM-0001.passport.json").read_text())
+    want = json.loads((ref / lot / "SIM-0001.passport.json").read_text())
+    assert doc["attempt"] == want["attempt"] == 1
+    assert doc["verdict"] == want["verdict"] == "PASS"
+    assert doc["axes"] == want["axes"]
+    _lot_verifies(folder)  # the passport signed and listed in the manifest as sealed
+    _no_temp_files(folder)
 
 
 _STAGE_SPY = """
@@ -275,7 +368,7 @@ def test_sigint_and_sigterm_mid_run_stop_the_stage_and_leave_incomplete_passport
         assert abort["type"] == "event" and abort["kind"] == "abort"
         assert journal.completed_runs() == [0]
         passport = folder / f"{unit}.passport.json"
-        assert check_file(passport).state is SealState.OK
+        _verifies(passport)
         doc = json.loads(passport.read_text())
         assert validate_passport(doc) is None
         assert doc["verdict"] == "INCOMPLETE"
@@ -308,7 +401,7 @@ def test_a_signal_after_the_acquisition_never_cuts_the_passports_short(tmp_path:
         end = read_journal(j).end
         assert end is not None and end["status"] == "complete"
         passport = folder / f"{unit}.passport.json"
-        assert check_file(passport).state is SealState.OK
+        _verifies(passport)
         assert json.loads(passport.read_text())["verdict"] == "PASS"
     _no_temp_files(folder)
 
@@ -341,8 +434,7 @@ def test_a_signal_after_the_passports_were_sealed_leaves_the_verdict_s_exit_code
     assert "Traceback" not in proc.stdout + proc.stderr
     assert "SIM-0001  PASS" in proc.stdout
     assert proc.stdout.splitlines()[-1].startswith("6 passed in ")  # pytest's summary finished
-    passport = tmp_path / "Z" / "SIM-0001.passport.json"
-    assert check_file(passport).state is SealState.OK
+    _verifies(tmp_path / "Z" / "SIM-0001.passport.json")
 
 
 # --- in process: an interrupt never tears a journal record -----------------------------------
@@ -367,11 +459,13 @@ def test_an_interrupt_inside_a_journal_append_waits_for_the_record_to_be_whole(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from harness.station.accept import GuardedWriter, InterruptGuard
     from harness.station.journal import JournalError, JournalWriter
+    from harness.station.verify import check_journal_signatures
+    from tests.journal_helpers import new_signer, start_fields, trust_of
 
-    start = {"unit": "U", "lot": "L", "station": {}, "software": {}, "hashes": {}, "plan": {},
-             "axes": {}, "utc_ms": 0}
+    signer = new_signer()
+    start = start_fields(signer, "U")
     for name, make in (("plain", JournalWriter.create), ("guarded", GuardedWriter.create)):
-        writer = make(tmp_path / f"{name}.jsonl", start)
+        writer = make(tmp_path / f"{name}.jsonl", start, signer)
         guard = InterruptGuard().install()
         try:
             assert guard.installed
@@ -386,9 +480,11 @@ def test_an_interrupt_inside_a_journal_append_waits_for_the_record_to_be_whole(
             assert guard.received == ["SIGINT", "SIGTERM"]
         finally:
             guard.restore()
-    # the plain writer was interrupted between the line and its hash: the chain breaks
-    with pytest.raises(JournalError, match="line 3: hash chain broken"):
+    # the plain writer was interrupted between the line and its hash (line 3, after the start
+    # and its signature): the chain breaks at the next line
+    with pytest.raises(JournalError, match="line 4: hash chain broken"):
         read_journal(tmp_path / "plain.jsonl")
-    # under the guard the interrupt came once the record was whole
-    messages = [r["message"] for r in read_journal(tmp_path / "guarded.jsonl").records[1:]]
-    assert messages == ["first", "second"]
+    # under the guard the interrupt came once the record was whole, and the close signed it
+    guarded = read_journal(tmp_path / "guarded.jsonl")
+    assert [r["message"] for r in guarded.records[1:]] == ["first", "second"]
+    assert guarded.unsigned == 0 and check_journal_signatures(guarded, trust_of(signer)) == []

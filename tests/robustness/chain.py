@@ -67,6 +67,7 @@ from harness.station.config import ProductSpec, load_product_spec, parse_station
 from harness.station.journal import read_journal
 from harness.station.passport import axis_data
 from harness.station.preflight import SIM_SPEC
+from tests.journal_helpers import new_signer
 
 #: In spec: every truth at most this fraction of its limit.
 IN_SPEC_FRACTION = 0.8
@@ -225,7 +226,7 @@ def run_scenario(s: Scenario) -> Outcome:
                                 operator_name="simulated operator", sim=sim)
         try:
             outcomes = run_plate(station, load_product_spec(cfg.product_spec), [serial],
-                                 "ROBUSTNESS", root)
+                                 "ROBUSTNESS", root, signer=new_signer(simulated=True))
         finally:
             station.close()
         journal = read_journal(outcomes[0].paths.journal)
