@@ -162,7 +162,10 @@ def test_resume_finishes_an_aborted_unit_with_the_uninterrupted_numbers(
     assert passports(tmp_path, "R1")["SIM-0001"]["verdict"] == "INCOMPLETE"
     code, out = accept(capsys, tmp_path, "R1", "--sim-units", "1", "--sim-seed", "3", "--resume")
     assert code == 0, out
-    resumed = passports(tmp_path, "R1")["SIM-0001"]
+    resumed = json.loads((tmp_path / "R1" / "SIM-0001.resumed-1.passport.json").read_text())
+    # the INCOMPLETE passport stands beside it: a sealed passport is never replaced
+    first = json.loads((tmp_path / "R1" / "SIM-0001.passport.json").read_text())
+    assert first["verdict"] == "INCOMPLETE" and (first["resumed"], resumed["resumed"]) == (0, 1)
     code, out = accept(capsys, tmp_path, "R2", "--sim-units", "1", "--sim-seed", "3")
     assert code == 0, out
     straight = passports(tmp_path, "R2")["SIM-0001"]
@@ -176,7 +179,7 @@ def test_resume_finishes_an_aborted_unit_with_the_uninterrupted_numbers(
     assert kinds.count("run_start") == 5
     code, out = accept(capsys, tmp_path, "R1", "--sim-units", "1", "--sim-seed", "3", "--resume")
     assert code == 2 and "sealed PASS" in out and "nothing to resume" in out
-    # the INCOMPLETE passport was superseded, and the manifest keeps both seals
+    # both passports verify, and the manifest lists both seals
     assert main(["verify", str(tmp_path / "R1")]) == 0
     lines = [json.loads(x) for x in (tmp_path / "R1" / "lot.manifest.jsonl").read_text()
              .splitlines()]

@@ -598,7 +598,7 @@ def test_two_resumes_of_an_aborted_lot_under_different_lock_folders(
     assert len(resumes) == 1  # one run continued the journal
     code, out = verify(capsys, tmp_path / "L")
     assert code == 0, out
-    assert read_doc(tmp_path / "L" / f"{PASS_UNIT}.passport.json")["verdict"] == "PASS"
+    assert read_doc(tmp_path / "L" / f"{PASS_UNIT}.resumed-1.passport.json")["verdict"] == "PASS"
 
 
 # --- 8: files deleted or replaced -----------------------------------------------------------------

@@ -186,7 +186,10 @@ def _kill_resume_and_compare(tmp_path: Path, ref_dir: Path, lot: str, common: li
         assert ends == {r: 1 for r in range(4)}
         for run in range(killed_run):
             assert _positions_in_run(list(journal.records), run) == POSITIONS
-        doc = json.loads((folder / f"{unit}.passport.json").read_text())
+        # killed before any passport: the resumed journal's passport is its first, named by
+        # the one resume event
+        assert not (folder / f"{unit}.passport.json").exists()
+        doc = json.loads((folder / f"{unit}.resumed-1.passport.json").read_text())
         ref = json.loads((ref_dir / lot / f"{unit}.passport.json").read_text())
         assert doc["verdict"] == ref["verdict"] == "PASS"
         for axis in ("X", "Y"):

@@ -1,7 +1,7 @@
 """Sealed passports: an Ed25519 signature over every byte of the body and of the seal's own
 metadata, unsigned seals that never verify, wrong, other, truncated and malformed signatures
 refused, the canonical form byte for byte, the station's private key file and its secrecy,
-writes that never replace a passport (unless superseding) and leave nothing behind when they
+writes that never replace a passport and leave nothing behind when they
 fail, and the passport schema (on a real passport from one simulated acceptance).
 
 The signature is checked here with an oracle of the test's own (the message written out from
@@ -509,7 +509,7 @@ def test_write_passport_writes_the_canonical_signed_file(tmp_path: Path) -> None
     assert leftovers(tmp_path, {path.name}) == []
 
 
-def test_write_passport_never_replaces_a_passport_unless_superseding(tmp_path: Path) -> None:
+def test_write_passport_never_replaces_a_passport(tmp_path: Path) -> None:
     path = tmp_path / "SN1.passport.json"
     first = write_passport(path, {**SMALL, "verdict": "INCOMPLETE"}, SIGNER)
     before = path.read_bytes()
@@ -519,10 +519,7 @@ def test_write_passport_never_replaces_a_passport_unless_superseding(tmp_path: P
     assert str(path) in str(info.value) and len(str(info.value).splitlines()) == 1
     assert path.read_bytes() == before and json.loads(before) == first
     assert leftovers(tmp_path, {path.name}) == []
-    second = write_passport(path, dict(SMALL), SIGNER, supersede=True)
-    assert path.read_bytes() == canonical_bytes(second) + b"\n" != before
-    assert second["verdict"] == "PASS" and holds(path, raw_public(SIGNER))
-    assert leftovers(tmp_path, {path.name}) == []
+    assert holds(path, raw_public(SIGNER))  # an INCOMPLETE passport is not replaced either
 
 
 def enospc(*_: Any, **__: Any) -> None:

@@ -338,14 +338,13 @@ def _open_journal(station: Station, unit: str, start: UnitStart, lot: str, spec:
     return created, []
 
 
-def _remove_stale_temp_files(folder: Path, paths: Sequence[UnitPaths]) -> None:
-    """Temp files of these attempts' passports and pages left by a killed run (the atomic
-    writes never leave a half-written passport or page, only such a temp file beside it)."""
-    for p in paths:
-        for name in (p.passport.name, p.html.name):
-            for tmp in folder.glob(f".{name}.*.tmp"):
-                with contextlib.suppress(OSError):
-                    tmp.unlink()
+def _remove_stale_temp_files(folder: Path, units: Sequence[str]) -> None:
+    """Temp files of these units' passports and pages left by a killed run (the atomic writes
+    never leave a half-written passport or page, only such a temp file beside it)."""
+    for u in units:
+        for tmp in folder.glob(f".{u}.*.tmp"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
 
 
 def _end_unended(station: Station, writers: Mapping[str, GuardedWriter], status: str,
@@ -434,7 +433,7 @@ def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: st
         raise
     for u, w in writers.items():
         w.skip_runs = frozenset(completed[u])
-    _remove_stale_temp_files(folder, list(paths.values()))
+    _remove_stale_temp_files(folder, units)
     status, error = "complete", None
     try:
         if writers:

@@ -217,7 +217,8 @@ def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> J
         raise JournalError(name, len(lines), "last line is incomplete (no newline)")
     if not records:
         raise JournalError(name, 1, "empty journal")
-    if torn and ended == "complete":
+    end_signed = bool(signatures) and signatures[-1].covers == len(records)
+    if torn and ended == "complete" and end_signed:  # a kill tore the end's own signature
         raise JournalError(name, len(lines), "bytes after the 'end' record of a complete run")
     return Journal(name, tuple(records), prev, tuple(signatures), signed_bytes)
 
@@ -271,7 +272,8 @@ class JournalWriter:
             journal = parse_journal(str(path), data, allow_torn_tail=True)
             if journal.signed_bytes != len(data):
                 journal = parse_journal(str(path), data[:journal.signed_bytes])
-            key_id = journal.start.get("signing", {}).get("key_id")
+            signing = journal.start["signing"]
+            key_id = signing.get("key_id") if isinstance(signing, dict) else None
             if key_id != signer.key_id:
                 raise JournalError(str(path), 1, f"signed by key {key_id}; this station signs "
                                    f"with {signer.key_id}: only the station that began a "
