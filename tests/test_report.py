@@ -313,7 +313,7 @@ def test_the_lot_page_lists_every_attempt_and_marks_the_current_one(
     assert not any(h.startswith("SIM-0002.attempt-2.html#") for h in page.hrefs)
     assert unit_rows(page, "SIM-0001")[0][1:3] == ["1 (current)", "PASS"]
     summary = html[html.index("<div class='summary'>"):]
-    assert Page(summary[:summary.index("</div>")]).visible() == "PASS 2 of 2 units (3 attempts)"
+    assert Page(summary[:summary.index("</div>")]).visible() == "PASS 2 of 2 units (3 passports)"
     # the earlier attempt's rows are marked as such, the current ones are not
     assert html.count("<tr class='earlier'>") == len(bad["axes"])
 
@@ -327,7 +327,7 @@ def test_the_current_attempt_is_the_highest_present(lot: dict[str, Any]) -> None
     assert [r[1:3] for r in rows] == [["1 (retested: attempt 3)", "PASS"],
                                       ["2 (retested: attempt 3)", "PASS"],
                                       ["3 (current)", "FAIL"]]  # a retest that failed counts
-    assert "FAIL 1 of 1 units (3 attempts)" in page.visible()
+    assert "FAIL 1 of 1 units (3 passports)" in page.visible()
     # attempt 1 gone from the folder: the page lists what is there
     only = Page(lot_page([attempt_doc(good, "SIM-0002", 2)], "Lot R1"))
     assert [r[1:3] for r in unit_rows(only, "SIM-0002")] == [["2 (current)", "PASS"]]

@@ -318,7 +318,7 @@ def lot_page(docs: Sequence[dict[str, Any]], title: str,
     for attempts in by_unit.values():
         verdict = str(attempts[-1]["verdict"])
         counts[verdict] = counts.get(verdict, 0) + 1
-    retests = f" ({len(docs)} attempts)" if len(docs) > len(by_unit) else ""
+    retests = f" ({len(docs)} passports)" if len(docs) > len(by_unit) else ""
     problems = dict(seal_problems or {})
     starts = [d["traceability"].get("started_utc_ms") for d in docs]
     ends = [d["traceability"].get("finished_utc_ms") for d in docs]

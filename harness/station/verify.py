@@ -339,10 +339,16 @@ def _signing_key_of(path: Path) -> str | None:
 
 
 def verify_paths(paths: list[Path], trust: TrustStore) -> list[Finding]:
-    """Files by kind (passport, journal), folders as lot folders."""
+    """Files by kind (passport, journal), folders as lot folders; a reports root (a folder of
+    lot folders, no manifest of its own) as each of its lots."""
     out: list[Finding] = []
     for p in paths:
-        if p.is_dir():
+        lots = sorted(d for d in p.iterdir() if (d / MANIFEST_NAME).is_file()) \
+            if p.is_dir() and not (p / MANIFEST_NAME).exists() else []
+        if lots and not any(parse_file_name(f.name) for f in p.iterdir()):
+            for lot in lots:
+                out += verify_lot(lot, trust)
+        elif p.is_dir():
             out += verify_lot(p, trust)
         elif _looks_like_journal(p):
             out.append(verify_journal(p, trust))
