@@ -658,9 +658,11 @@ def test_a_modified_line_rehashed_consistently_breaks_the_next_link(
     for step in leaf[:-1]:
         holder = holder[step]
     old = holder[leaf[-1]]
-    holder[leaf[-1]] = data.draw(st.one_of(st.integers(-10**6, 10**6), st.floats(
-        -1e6, 1e6, allow_nan=False)).filter(lambda v: v != old or type(v) is not type(old)),
-        label="value")
+    # an ADC code stays an integer (anything else is refused on its own line, not the next)
+    values = st.integers(-32768, 32767) if "codes" in leaf else st.one_of(
+        st.integers(-10**6, 10**6), st.floats(-1e6, 1e6, allow_nan=False))
+    holder[leaf[-1]] = data.draw(values.filter(
+        lambda v: v != old or type(v) is not type(old)), label="value")
     for ch in (rec.get("channels") or {}).values() if rec["type"] == "position" else ():
         ch["mean"], ch["std"] = channel_stats(ch["codes"])
     edited = canonical_bytes(rec) + b"\n"

@@ -467,6 +467,9 @@ def test_unparseable_lines_are_journal_errors(tmp_path: Path) -> None:
     (lambda rs: rs[2]["channels"]["X"].update(codes=[]), 3, "channel X: codes: expected"),
     (lambda rs: rs[2]["channels"]["Y"].update(codes=["1", 2]), 3, "channel Y: codes: expect"),
     (lambda rs: rs[2]["channels"]["X"].update(codes=[True, 1, 2]), 3, "channel X: codes"),
+    # a code that no ADC gives: a float, or one whose square overflows a float
+    (lambda rs: rs[2]["channels"]["X"].update(codes=[1.5, 2]), 3, "channel X: codes: expected"),
+    (lambda rs: rs[2]["channels"]["X"].update(codes=[10**200, 1]), 3, "channel X: codes"),
     (lambda rs: rs[2]["channels"]["X"].update(n=4), 3, "channel X: n does not match"),
     (lambda rs: rs[2]["channels"]["X"].update(n=3.0), 3, "channel X: n does not match"),
     (lambda rs: rs[2]["channels"]["X"].pop("n"), 3, "channel X: n does not match"),

@@ -58,7 +58,7 @@ def head_message(head: str) -> bytes:
     return JOURNAL_DOMAIN + head.encode("ascii")
 
 
-def channel_stats(codes: Sequence[int | float]) -> tuple[float, float]:
+def channel_stats(codes: Sequence[int]) -> tuple[float, float]:
     """Mean and sample standard deviation of one position's codes, as the journal records
     them (the same arithmetic, so a recomputation is bit-identical)."""
     n = len(codes)
@@ -150,9 +150,11 @@ def _check_means(path: str, line: int, channels: Any) -> None:
         raise JournalError(path, line, "channels: expected an object")
     for name, ch in channels.items():
         codes = ch.get("codes") if isinstance(ch, dict) else None
+        # ADC codes are integers (an ADS1100's are 16-bit): anything else was not measured
         if not isinstance(codes, list) or not codes or not all(
-                type(c) in (int, float) for c in codes):
-            raise JournalError(path, line, f"channel {name}: codes: expected a list of numbers")
+                type(c) is int and abs(c) < 1 << 31 for c in codes):
+            raise JournalError(path, line, f"channel {name}: codes: expected a list of ADC "
+                               "codes (integers)")
         if ch.get("n") != len(codes) or type(ch.get("n")) is not int:
             raise JournalError(path, line, f"channel {name}: n does not match its codes")
         mean, std = channel_stats(codes)
