@@ -92,3 +92,13 @@ def test_resume_after_the_retest_has_nothing_to_do(history: dict[str, Any],
     assert _accept(history["root"], "--resume") == 2
     err = capsys.readouterr().err
     assert f"attempt 2 of {UNIT} in lot H is sealed PASS" in err and "nothing to resume" in err
+
+
+def test_a_simulated_passport_says_so_on_its_page(history: dict[str, Any]) -> None:
+    from harness.station.report import unit_page
+
+    doc = json.loads((history["folder"] / f"{UNIT}.attempt-2.passport.json").read_text())
+    assert doc["station"]["simulated"] is True
+    assert "sim (simulated station)" in unit_page(doc)
+    assert "(simulated station)" not in unit_page({**doc, "station": {**doc["station"],
+                                                                       "simulated": False}})

@@ -127,7 +127,7 @@ def _meta(doc: Mapping[str, Any]) -> str:
             ("product", _e(doc["product"])),
             ("started", _e(utc_text(tr.get("started_utc_ms")))),
             ("finished", _e(utc_text(tr.get("finished_utc_ms")))),
-            ("station", _e(st["id"])),
+            ("station", _e(st["id"]) + (" (simulated station)" if st.get("simulated") else "")),
             ("operator", _e(st["operator"])),
             ("local gravity g", _e(f"{with_unit(plain(st['g_mps2']), 'm/s^2')} "
                                    f"({st['g_source']})")),
