@@ -229,32 +229,29 @@ def test_resume_after_a_kill_between_two_units_run_ends_repeats_no_unit_s_comple
         assert Counter(r["run"] for r in journal.of_type("run_end")) == {r: 1 for r in range(4)}
 
 
-def _acquire_without_sealing(reports: Path, lot: str, *, units: int, seed: int, runs: int
-                             ) -> None:
-    """What a kill -9 at the moment the journals end leaves: the plate acquired through
-    ``run_plate`` on the simulated station ``harness accept --sim`` builds (same seed, plan and
-    key), every journal ended complete and signed, and no passport, page or ``sealed``
-    manifest line — the plugin's sealing never runs."""
-    from drivers.registry import build_sim_station, sim_serial
-    from harness.station.accept import run_plate
-    from harness.station.build import build_station
-    from harness.station.config import load_product_spec, parse_station
-    from harness.station.keys import sim_signer
-    from harness.station.preflight import SIM_SPEC
+_KILL_WHEN_SEALING = """
+import os, signal, sys
+import harness.station.seal as seal
+def kill(*args, **kwargs):  # the first passport write: every journal has its end record
+    os.kill(os.getpid(), signal.SIGKILL)
+seal.write_atomic = kill
+from harness.cli import main
+raise SystemExit(main(sys.argv[1:]))
+"""
 
-    sim = build_sim_station(n_units=units, seed=seed, use_pty=False)
-    table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(reports), runs=runs,
-                              data_rate_sps=8)
-    cfg = parse_station(table, "simulated station", "0" * 64, reports)
-    serials = [sim_serial(i) for i in range(units)]
-    station = build_station(cfg, serials, operator=sim.operator,
-                            operator_name="simulated operator", sim=sim)
-    try:
-        outcomes = run_plate(station, load_product_spec(SIM_SPEC), serials, lot, reports,
-                             signer=sim_signer(reports.resolve()))
-    finally:
-        station.close()
-    assert [o.status for o in outcomes] == ["complete"] * units
+
+def _acquire_and_kill_when_sealing(reports: Path, lot: str, *, units: int, seed: int,
+                                   runs: int) -> None:
+    """``harness accept --sim`` killed with SIGKILL at the moment the journals end: when the
+    plugin begins to write the first passport (its acceptance tests have run)."""
+    spy = reports / "kill_when_sealing.py"
+    spy.write_text(_KILL_WHEN_SEALING)
+    proc = subprocess.run([sys.executable, str(spy), "accept", "--sim", "--sim-units",
+                           str(units), "--sim-seed", str(seed), "--runs", str(runs),
+                           "--reports-dir", str(reports), "--lot", lot, "--no-html"],
+                          cwd=reports, capture_output=True, text=True, check=False, timeout=120)
+    spy.unlink()
+    assert proc.returncode == -signal.SIGKILL, proc.stdout + proc.stderr
 
 
 def test_resume_after_a_kill_once_the_journals_ended_seals_them_as_an_uninterrupted_run(
@@ -265,7 +262,7 @@ def test_resume_after_a_kill_once_the_journals_ended_seals_them_as_an_uninterrup
     killed, ref = tmp_path / "killed", tmp_path / "ref"
     killed.mkdir()
     ref.mkdir()
-    _acquire_without_sealing(killed, lot, units=1, seed=7, runs=2)
+    _acquire_and_kill_when_sealing(killed, lot, units=1, seed=7, runs=2)
     folder = killed / lot
     journal = folder / "SIM-0001.journal.jsonl"
     data = journal.read_bytes()
