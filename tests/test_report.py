@@ -261,7 +261,7 @@ def test_the_lot_page_judges_each_axis_by_its_own_checks(lot: dict[str, Any]) ->
     pooled = doc["axes"]["X"]["pooled"]
     assert str(round_to_u(pooled["bias_mps2"], pooled["bias_mps2_u"])) in faulty
     assert page.row("limit")[1:4] == ["±0.6", "±15000", "±3.5"]
-    assert page.row("station")[1] == "sim"
+    assert page.row("station")[1] == "sim (simulated station)"
     assert re.search(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC to ", page.row("measured")[1])
 
 
