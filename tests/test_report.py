@@ -171,7 +171,7 @@ def test_a_unit_page_names_date_station_operator_software_and_links_its_lot(
     assert "index.html" in page.hrefs
     started = page.row("started")[1]
     assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC", started)
-    assert page.row("station")[1] == doc["station"]["id"]
+    assert page.row("station")[1] == f"{doc['station']['id']} (simulated station)"
     assert page.row("operator")[1] == doc["station"]["operator"]
     assert doc["traceability"]["software_version"] in page.row("software")[1]
     assert "Failing checks" not in page.visible()
@@ -261,7 +261,7 @@ def test_the_lot_page_judges_each_axis_by_its_own_checks(lot: dict[str, Any]) ->
     pooled = doc["axes"]["X"]["pooled"]
     assert str(round_to_u(pooled["bias_mps2"], pooled["bias_mps2_u"])) in faulty
     assert page.row("limit")[1:4] == ["±0.6", "±15000", "±3.5"]
-    assert page.row("station")[1] == "sim (simulated station)"
+    assert page.row("station")[1] == "sim"
     assert re.search(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC to ", page.row("measured")[1])
 
 
