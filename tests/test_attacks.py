@@ -117,7 +117,8 @@ def rechain(recs: list[dict[str, Any]], signer: Signer | None = None) -> bytes:
     for seq, rec in enumerate(recs):
         line = {**rec, "seq": seq, "prev": prev}
         if line["type"] == "sig" and signer is not None:
-            line["key_id"], line["signature"] = signer.key_id, signer.sign(head_message(prev))
+            line["key_id"], line["signature"] = signer.key_id, signer.sign(head_message([prev]))
+            line["heads"] = [prev]
         raw = canonical_bytes(line)
         out.append(raw + b"\n")
         prev = sha256_hex(raw)

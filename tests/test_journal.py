@@ -172,8 +172,9 @@ def test_each_signature_signs_the_hash_of_the_line_before(
             continue
         sigs += 1
         assert rec["key_id"] == SIGNER.key_id and rec["prev"] == sha256_hex(before)
+        assert rec["heads"] == [sha256_hex(before)]  # one journal: its own head alone
         public.verify(base64.b64decode(rec["signature"]),
-                      head_message(sha256_hex(before)))  # raises when it does not verify
+                      head_message(rec["heads"]))  # raises when it does not verify
     assert sigs == len(read_journal(journal[0]).signatures)
     # the journal's own key is the one that counts: under another, no signature verifies
     other = trust_of(new_signer())
@@ -298,7 +299,8 @@ def test_appending_a_chained_record_after_a_complete_end(
     err = bad_line(path)
     assert err.line == len(lines_of(data)) + 1 and "after the 'end'" in str(err)
     # only signatures may follow the end
-    sig = {"type": "sig", "key_id": SIGNER.key_id, "signature": "AAAA"}
+    sig = {"type": "sig", "key_id": SIGNER.key_id, "signature": "AAAA",
+           "heads": [sha256_hex(lines_of(data)[-1].rstrip(b"\n"))]}
     path.write_bytes(continued(data, [sig, note]))
     assert bad_line(path).line == len(lines_of(data)) + 2
 
@@ -481,14 +483,18 @@ def test_unparseable_lines_are_journal_errors(tmp_path: Path) -> None:
     (lambda rs: rs[3]["channels"]["X"].update(codes=[12000, 12001, 12004]), 4,
      "channel X: mean or std does not match its codes"),  # a code edited, the mean kept
     # a sig record must have its fields, as strings
-    (lambda rs: rs.insert(1, {"type": "sig", "key_id": "k"}), 2, "sig record lacks signature"),
-    (lambda rs: rs.insert(1, {"type": "sig", "signature": "AA=="}), 2, "sig record lacks key"),
-    (lambda rs: rs.insert(1, {"type": "sig", "key_id": "k", "signature": 5}), 2,
+    (lambda rs: rs.insert(1, {"type": "sig", "key_id": "k", "heads": []}), 2,
+     "sig record lacks signature"),
+    (lambda rs: rs.insert(1, {"type": "sig", "signature": "AA==", "heads": []}), 2,
+     "sig record lacks key"),
+    (lambda rs: rs.insert(1, {"type": "sig", "key_id": "k", "signature": "AA=="}), 2,
+     "sig record lacks heads"),
+    (lambda rs: rs.insert(1, {"type": "sig", "key_id": "k", "signature": 5, "heads": []}), 2,
      "malformed 'sig' record"),
-    (lambda rs: rs.insert(3, {"type": "sig", "key_id": None, "signature": "AA=="}), 4,
-     "malformed 'sig' record"),
-    (lambda rs: rs.insert(0, {"type": "sig", "key_id": "k", "signature": "AA=="}), 1,
-     "first record must be 'start'"),
+    (lambda rs: rs.insert(3, {"type": "sig", "key_id": None, "signature": "AA==",
+                              "heads": []}), 4, "malformed 'sig' record"),
+    (lambda rs: rs.insert(0, {"type": "sig", "key_id": "k", "signature": "AA==",
+                              "heads": []}), 1, "first record must be 'start'"),
 ])
 def test_record_schema(tmp_path: Path, mutate: Any, line: int | None, what: str) -> None:
     recs: list[Any] = as_records(sample_records())
@@ -794,7 +800,7 @@ def test_fuzz_round_trip(recs: list[Rec]) -> None:
         assert j.unsigned == 0 and j.signatures
         public = SIGNER.private.public_key()
         for sig in j.signatures:  # raises when one does not verify
-            public.verify(base64.b64decode(sig.signature), head_message(sig.head))
+            public.verify(base64.b64decode(sig.signature), head_message(sig.heads))
 
 
 @given(journals(), st.data())
@@ -833,3 +839,38 @@ def test_fuzz_truncation_at_any_byte(recs: list[Rec], data: st.DataObject) -> No
                 last_sig = max((i for i, k in enumerate(whole) if k == "sig"), default=-1)
                 signed = len([k for k in whole[:last_sig + 1] if k != "sig"])
                 assert j.unsigned == kept - signed
+
+
+def test_one_signature_covers_a_plate_s_journals_and_each_verifies_alone(
+        tmp_path: Path) -> None:
+    from harness.station.journal import sync_plate
+
+    signer = new_signer()
+    writers = [JournalWriter.create(tmp_path / f"U{i}.journal.jsonl", start_fields(signer, f"U{i}"),
+                                    signer) for i in range(3)]
+    before = signer.count
+    for i, w in enumerate(writers):
+        w.append("run_start", run=0, mounting="A", t_s=float(i))
+    heads = [w.pending_head for w in writers]
+    sync_plate(writers)
+    assert signer.count == before + 1  # one signature for the three journals
+    lasts = [json.loads(lines_of((tmp_path / f"U{i}.journal.jsonl").read_bytes())[-1])
+             for i in range(3)]
+    assert all(x["type"] == "sig" and x["heads"] == heads for x in lasts)
+    assert len({x["signature"] for x in lasts}) == 1
+    assert all(w.pending_head is None for w in writers)
+    sync_plate(writers)  # nothing new: no signature, no record
+    assert signer.count == before + 1
+    for w in writers:
+        w.close()
+    for i in range(3):
+        journal = read_journal(tmp_path / f"U{i}.journal.jsonl")
+        assert check_journal_signatures(journal, trust_of(signer)) == []
+    # a sig record whose heads leave out its own journal's head signs nothing of it
+    path = tmp_path / "U0.journal.jsonl"
+    lines = lines_of(path.read_bytes())
+    rec = json.loads(lines[-1])
+    rec["heads"] = [h for h in rec["heads"] if h != rec["prev"]] + ["0" * 64]
+    path.write_bytes(b"".join([*lines[:-1], canonical_bytes(rec) + b"\n"]))
+    problems = check_journal_signatures(read_journal(path), trust_of(signer))
+    assert problems and "does not verify" in problems[0]

@@ -34,7 +34,13 @@ from harness.station.acquisition import AcquisitionError, ProgressFn, Station, r
 from harness.station.attempts import UnitPaths, UnitStart, plan_plate, reconcile_manifest
 from harness.station.canonical import file_sha256
 from harness.station.config import ProductSpec, check_name
-from harness.station.journal import Journal, JournalError, JournalWriter, read_journal
+from harness.station.journal import (
+    Journal,
+    JournalError,
+    JournalWriter,
+    PlateSignature,
+    read_journal,
+)
 from harness.station.keys import Signer
 from harness.station.lock import check_reports_dir
 from harness.station.manifest import ManifestWriter
@@ -270,12 +276,16 @@ class GuardedWriter(JournalWriter):
                 if self.guard is not None:
                     self.guard.journal_done(self)
 
-    def sync(self) -> None:
+    @property
+    def pending_head(self) -> str | None:
+        return None if self.fault is not None else super().pending_head
+
+    def sync(self, plate: PlateSignature | None = None) -> None:
         if self.fault is not None:
             return
         with self.guard if self.guard is not None else contextlib.nullcontext():
             try:
-                super().sync()
+                super().sync(plate)
             except OSError as exc:
                 self._failed(exc, raise_it=True)
 

@@ -19,7 +19,7 @@ from drivers.errors import DeviceError, OperatorAbort
 from harness.core.errors import HarnessError
 from harness.core.stationtime import REMOUNT_S, position_times_s
 from harness.station.config import AxisConfig, StationConfig
-from harness.station.journal import JournalWriter, channel_stats
+from harness.station.journal import JournalWriter, channel_stats, sync_plate
 
 ReadParallel = Callable[[Sequence[Channel], int], list[Samples]]
 
@@ -151,7 +151,7 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
                                     single_shot=plan.single_shot)
             for w in writers.values():
                 w.append("run_start", run=run, mounting=mounting, t_s=station.clock.now())
-                w.sync()
+            sync_plate(list(writers.values()))
             for i, angle in enumerate(plan.angles_deg):
                 t_pos = station.clock.now()
                 station.on_position(run, i)
@@ -171,7 +171,8 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
                                  t_s=t_s, run=run, index=i)
                     w.append("position", run=run, index=i, commanded_deg=angle,
                              readback_deg=readback, t_s=t_s, channels=by_unit[u])
-                    w.sync()
+                # one signature for the plate's journals at this position, each fsynced
+                sync_plate(list(writers.values()))
                 retries_seen = retries
                 if progress is not None:
                     t_end = station.clock.now()  # the journals' fsync is station time too
@@ -184,7 +185,7 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
                         None if predicted is None else predicted[n_run][i], left_s))
             for w in writers.values():
                 w.append("run_end", run=run, t_s=station.clock.now())
-                w.sync()
+            sync_plate(list(writers.values()))
     except DeviceError as exc:
         status, message = "error", str(exc)
         _event_all(writers, "fault", exc.device, str(exc), station.clock.now())

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from harness.core.errors import InputError
 from harness.station.config import NAME_PATTERN
-from harness.station.journal import Journal, JournalError, head_message, read_journal
+from harness.station.journal import Journal, JournalError, read_journal
 from harness.station.keys import Signer
 from harness.station.manifest import ManifestError, ManifestWriter, read_manifest
 
@@ -224,7 +224,7 @@ def reconcile_manifest(folder: Path, units: Sequence[str], signer: Signer) -> li
                 if journal.start.get("signing", {}).get("key_id") == signer.key_id and \
                         journal.signatures and signer.verifies(
                             journal.signatures[0].signature,
-                            head_message(journal.signatures[0].head)):
+                            journal.signatures[0].message):
                     writer.append("started", unit=unit, attempt=attempt,
                                   journal=paths.journal.name)
                     added.append(f"{paths.journal.name} started")

@@ -9,8 +9,10 @@ an interrupted run (killed); one whose last ``end`` says "aborted" or "error" ma
 a ``resume`` event follows it, then the missing runs.
 
 Before every fsync the writer appends a ``sig`` record: the station's Ed25519 signature of the
-chain head (the hash of the line before it), which covers every record so far. A record is
-durable only after its fsync, so none is ever durable unsigned; the records after the last
+chain head (the hash of the line before it), which covers every record so far. At each position
+of a plate one signature covers the chain heads of all its journals (:func:`sync_plate`); each
+``sig`` record carries the signed ``heads`` (its own among them), so it verifies on its own. A
+record is durable only after its fsync, so none is ever durable unsigned; the records after the last
 ``sig`` of a killed run are dropped by ``--resume``. Which key signed and whether the reader
 trusts it is :mod:`harness.station.verify`'s; here each ``sig`` record's form is checked.
 
@@ -48,14 +50,18 @@ RECORD_FIELDS: dict[str, frozenset[str]] = {
     "event": frozenset({"kind", "device", "message", "t_s"}),
     "run_end": frozenset({"run", "t_s"}),
     "end": frozenset({"status", "t_s", "utc_ms"}),
-    "sig": frozenset({"key_id", "signature"}),
+    "sig": frozenset({"key_id", "signature", "heads"}),
 }
 JOURNAL_DOMAIN = b"accel-passport/journal/1\n"
 
 
-def head_message(head: str) -> bytes:
-    """What a ``sig`` record signs: the chain head, the SHA-256 hex of the line before it."""
-    return JOURNAL_DOMAIN + head.encode("ascii")
+def head_message(heads: Sequence[str]) -> bytes:
+    """What a ``sig`` record signs: chain heads (each the SHA-256 hex of the line before a
+    ``sig`` record), its own among them. One signature serves every journal of a plate at a
+    position: the heads of all of them, in plate order."""
+    if isinstance(heads, str):  # a str is a sequence too: its characters are not heads
+        raise TypeError("head_message takes a sequence of chain heads, not one string")
+    return JOURNAL_DOMAIN + "\n".join(heads).encode("ascii")
 
 
 def channel_stats(codes: Sequence[int]) -> tuple[float, float]:
@@ -78,13 +84,19 @@ class JournalError(HarnessError):
 
 @dataclass(frozen=True)
 class Signature:
-    """One ``sig`` record: the chain head it signs and how many records it covers."""
+    """One ``sig`` record: the chain head it signs (among the plate's ``heads``) and how many
+    records it covers."""
 
     line: int
     head: str
     key_id: str
     signature: str
     covers: int
+    heads: tuple[str, ...] = ()
+
+    @property
+    def message(self) -> bytes:
+        return head_message(self.heads)
 
 
 @dataclass(frozen=True)
@@ -201,10 +213,13 @@ def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> J
         if canonical != raw:
             raise JournalError(name, i, "not in canonical form (edited?)")
         if rec["type"] == "sig":
+            heads = rec["heads"]
             if i == 1 or not isinstance(rec["key_id"], str) or \
-                    not isinstance(rec["signature"], str):
+                    not isinstance(rec["signature"], str) or not isinstance(heads, list) or \
+                    not all(isinstance(h, str) and h.isascii() for h in heads):
                 raise JournalError(name, i, "malformed 'sig' record")
-            signatures.append(Signature(i, prev, rec["key_id"], rec["signature"], len(records)))
+            signatures.append(Signature(i, prev, rec["key_id"], rec["signature"], len(records),
+                                        tuple(heads)))
             signed_bytes = offset
             prev = sha256_hex(raw)
             continue
@@ -223,6 +238,29 @@ def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> J
     if torn and ended == "complete" and end_signed:  # a kill tore the end's own signature
         raise JournalError(name, len(lines), "bytes after the 'end' record of a complete run")
     return Journal(name, tuple(records), prev, tuple(signatures), signed_bytes)
+
+
+@dataclass(frozen=True)
+class PlateSignature:
+    """One signature over the chain heads of several journals (a plate's, at one position):
+    each journal's ``sig`` record carries it with the heads, so each verifies on its own."""
+
+    heads: tuple[str, ...]
+    key_id: str
+    signature: str
+
+    @classmethod
+    def make(cls, signer: Signer, heads: Sequence[str]) -> PlateSignature:
+        return cls(tuple(heads), signer.key_id, signer.sign(head_message(heads)))
+
+
+def sync_plate(writers: Sequence[JournalWriter]) -> None:
+    """Sync every journal of a plate with one signature over their pending chain heads: one
+    Ed25519 signature per position for the plate instead of one per unit."""
+    heads = [h for w in writers if (h := w.pending_head) is not None]
+    plate = PlateSignature.make(writers[0].signer, heads) if heads and writers else None
+    for w in writers:
+        w.sync(plate)
 
 
 class JournalBusy(HarnessError):
@@ -249,6 +287,10 @@ class JournalWriter:
         self._prev = prev
         self._signer = signer
         self._unsigned = False
+
+    @property
+    def signer(self) -> Signer:
+        return self._signer
 
     @classmethod
     def create(cls, path: Path, start: Mapping[str, Any], signer: Signer) -> JournalWriter:
@@ -301,11 +343,19 @@ class JournalWriter:
         self._prev = sha256_hex(raw)
         self._unsigned = True
 
-    def sync(self) -> None:
+    @property
+    def pending_head(self) -> str | None:
+        """The chain head a signature must cover before the next fsync (None: all signed)."""
+        return self._prev if self._unsigned else None
+
+    def sync(self, plate: PlateSignature | None = None) -> None:
+        """Sign the chain head (with ``plate``'s signature when it covers this journal's head),
+        then flush and fdatasync."""
         if self._unsigned:  # signed before the fsync: no record is durable unsigned
-            signature = self._signer.sign(head_message(self._prev))
-            self._unsigned = False
-            self.append("sig", key_id=self._signer.key_id, signature=signature)
+            if plate is None or self._prev not in plate.heads:
+                plate = PlateSignature.make(self._signer, [self._prev])
+            self.append("sig", key_id=plate.key_id, signature=plate.signature,
+                        heads=list(plate.heads))
             self._unsigned = False
         # fdatasync also writes the size of the grown file, all a reader needs; it skips the
         # time stamps that fsync would flush too

@@ -100,9 +100,12 @@ class Signer:
 
     @property
     def key_id(self) -> str:
-        raw = self.private.public_key().public_bytes(serialization.Encoding.Raw,
-                                                     serialization.PublicFormat.Raw)
-        return key_id_of(raw)
+        cached: str | None = self.__dict__.get("_key_id")
+        if cached is None:  # asked at every sync: computed once
+            raw = self.private.public_key().public_bytes(serialization.Encoding.Raw,
+                                                         serialization.PublicFormat.Raw)
+            cached = self.__dict__["_key_id"] = key_id_of(raw)
+        return cached
 
     def verifies(self, signature_b64: Any, message: bytes) -> bool:
         """Whether this key made ``signature_b64`` over ``message``."""

@@ -28,7 +28,7 @@ from typing import Any
 from harness.core.errors import HarnessError
 from harness.station.attempts import file_name, parse_file_name
 from harness.station.canonical import file_sha256, sha256_hex
-from harness.station.journal import Journal, JournalError, head_message, read_journal
+from harness.station.journal import Journal, JournalError, read_journal
 from harness.station.keys import PublicKey, TrustStore, sim_trust
 from harness.station.manifest import MANIFEST_NAME, ManifestError, read_manifest, signed_bytes
 from harness.station.seal import SealState, read_passport_file, signed_message
@@ -173,7 +173,7 @@ def check_journal_signatures(journal: Journal, trust: TrustStore) -> list[str]:
         if sig.key_id != key_id:
             return [f"signature: line {sig.line} signed by key {sig.key_id[:40]}, the journal "
                     f"by {key_id}"]
-        if not key.verifies(sig.signature, head_message(sig.head)):
+        if sig.head not in sig.heads or not key.verifies(sig.signature, sig.message):
             return [f"signature: line {sig.line} does not verify under key {key.key_id} "
                     "(records before it altered)"]
     if not journal.signatures:
@@ -308,8 +308,9 @@ def _computed_from(journal: Path, trace: dict[str, Any]) -> bool:
     offset = 0
     for raw in data.split(b"\n")[:-1]:
         offset += len(raw) + 1
-        # canonical JSON sorts keys: a sig record's line, and only its, begins with key_id
-        if raw.startswith(b'{"key_id":') and b'"type":"sig"' in raw:
+        # canonical JSON sorts keys: "type" comes last, so a sig record's line, and only its,
+        # ends with its type
+        if raw.endswith(b',"type":"sig"}'):
             if seen == records:
                 return sha256_hex(data[:offset]) == claimed
         else:
