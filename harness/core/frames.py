@@ -189,11 +189,11 @@ def span_of(vectors: npt.ArrayLike) -> DirectionSpan:
     v = v[norms > 0] / norms[norms > 0, None]
     if v.shape[0] == 0:
         return DirectionSpan(0, (), tuple(_rows(np.eye(3))), (0.0, 0.0, 0.0))
-    # SVD of the full 3×3 second-moment basis: vt's rows are orthonormal directions ordered
-    # by how much the vectors spread along them
-    _, sv, vt = np.linalg.svd(v, full_matrices=True)
-    sv3 = np.zeros(3)
-    sv3[: sv.size] = sv
+    # R of a QR has v's singular values and right singular vectors, at 3×3 cost whatever the
+    # number of rows (a full SVD of v would build an n×n U); zero rows pad a short v to 3
+    if v.shape[0] < 3:
+        v = np.vstack([v, np.zeros((3 - v.shape[0], 3))])
+    _, sv3, vt = np.linalg.svd(np.linalg.qr(v, mode="r"))
     rank = int(np.sum(sv3 > SPAN_RTOL * sv3[0]))
     return DirectionSpan(rank, tuple(_rows(vt[:rank])), tuple(_rows(vt[rank:])),
                          tuple(float(s) for s in sv3))
