@@ -216,3 +216,29 @@ def test_dead_channel_is_refused() -> None:
     w, c, _ = truth(TILTED, scale_error=4.0)
     with pytest.raises(InputError, match="outside"):
         F3.fit_axis_3d(f, F3.predict_codes_3d(w, c, f), k0_mps2_per_code=K0)
+
+
+def test_agrees_with_todays_in_plane_fit_for_an_axis_in_the_tilt_plane() -> None:
+    # an X axis misaligned by 0.7° in A's plane: today's exact fit of the A rows and the 3-D
+    # fit of A + tilt-y rows see the same k, bias and Δα = atan2(s_y, s_x)
+    from harness.core.fit import fit
+
+    s = np.array([math.cos(math.radians(0.7)), math.sin(math.radians(0.7)), 0.0])
+    w, c, k = truth(s, 0.015, 0.12)
+    f = plan_f(("A", "tilt-y"))
+    r3 = F3.fit_axis_3d(f, F3.predict_codes_3d(w, c, f), k0_mps2_per_code=K0)
+    today = fit(SWEEP, F3.predict_codes_3d(w, c, plan_f(("A",))), k0_mps2_per_code=K0,
+                g_mps2=G)
+    assert r3.k_mps2_per_code == pytest.approx(today.values["scale_mps2_per_code"], rel=1e-9)
+    assert r3.bias_mps2 == pytest.approx(today.values["bias_mps2"], abs=1e-9)
+    assert math.degrees(math.atan2(r3.direction[1], r3.direction[0])) == pytest.approx(
+        today.values["misalignment_deg"], abs=1e-9)
+    assert today.values["scale_mps2_per_code"] == pytest.approx(k, rel=1e-9)
+
+
+def test_per_axis_values_must_match_the_axes() -> None:
+    f = plan_f(FULL)
+    with pytest.raises(InputError, match="k0: expected one value or 2"):
+        F3.fit_axes_3d(["a", "b"], f, np.zeros((f.shape[0], 2)), k0_mps2_per_code=[K0])
+    with pytest.raises(InputError, match=r"codes: expected shape \(n, 2\)"):
+        F3.fit_axes_3d(["a", "b"], f, np.zeros(f.shape[0]), k0_mps2_per_code=K0)

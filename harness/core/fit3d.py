@@ -197,7 +197,7 @@ def _positive(name: str, value: float | None) -> float | None:
     return float(value)
 
 
-def _required_positive(name: str, value: float) -> float:
+def _required_positive(name: str, value: float | None) -> float:
     checked = _positive(name, value)
     if checked is None:
         raise InputError(f"{name}: missing")
@@ -344,13 +344,13 @@ def fit_axes_3d(
     if y.ndim != 2 or y.shape[1] != len(names):
         raise InputError(f"codes: expected shape (n, {len(names)}), got {y.shape}")
     m = len(names)
-    k0s = _per_axis("k0", k0_mps2_per_code, m)
+    k0s = [_required_positive("k0", k) for k in _per_axis("k0", k0_mps2_per_code, m)]
     noises = _per_axis("noise_code_std", noise_code_std, m)
     std = None if code_std is None else np.asarray(code_std, dtype=np.float64)
     if std is not None and std.ndim == 1:
         std = np.repeat(std[:, None], m, axis=1)
     return tuple(
-        fit_axis_3d(f_mps2, y[:, i], k0_mps2_per_code=float(k0s[i]),  # type: ignore[arg-type]
+        fit_axis_3d(f_mps2, y[:, i], k0_mps2_per_code=k0s[i],
                     code_std=None if std is None else std[:, i], noise_code_std=noises[i],
                     covariance=covariance, axis=names[i])
         for i in range(m))
