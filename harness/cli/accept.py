@@ -72,7 +72,7 @@ def register(sub: Any) -> None:
                                    "line per file. Exit 0 all hold, 1 any check fails, 2 any "
                                    "unreadable.")
     v.add_argument("paths", nargs="+", type=Path, metavar="PATH",
-                   help="a passport, a journal or a lot folder")
+                   help="a passport, a journal, a lot folder or a reports root (its lots)")
     v.add_argument("--trusted-keys", type=Path, metavar="KEYS",
                    help="a public key file (.pub.json) or a folder of them (else "
                         "HARNESS_TRUSTED_KEYS); a simulated reports root trusts its own "
