@@ -22,13 +22,13 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from harness.core.errors import InputError
 from harness.core.layout import PAPER_OPTIMUM_DEG, axis_vector
+from harness.core.tables import Table
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -167,58 +167,15 @@ def named_assembly(name: str = DEFAULT_ASSEMBLY) -> Assembly:
 
 
 # ---------------------------------------------------------------------------------------------
-# Reading a TOML table (the core may not import the station's config reader, so the few checks
-# it needs are here, with the same one-line "source: key: problem" messages)
-
-
-class _Keys:
-    """One table's keys: typed reads that remember what was read, so leftovers are errors."""
-
-    def __init__(self, source: str, where: str, data: object) -> None:
-        if not isinstance(data, Mapping):
-            raise InputError(f"{source}: {where}: expected a table")
-        self.source, self.where, self.data = source, where, data
-        self.used: set[str] = set()
-
-    def fail(self, key: str, what: str) -> InputError:
-        shown = key if key and key.isprintable() else repr(key)
-        return InputError(f"{self.source}: {self.where}.{shown}: {what}")
-
-    def raw(self, key: str, default: Any = ...) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            if default is ...:
-                raise self.fail(key, "missing")
-            return default
-        return self.data[key]
-
-    def string(self, key: str) -> str:
-        v = self.raw(key)
-        if not isinstance(v, str) or not v:
-            raise self.fail(key, f"expected a non-empty string, got {v!r}")
-        return v
-
-    def number(self, key: str) -> float:
-        v = self.raw(key)
-        if not _is_number(v):
-            raise self.fail(key, f"expected a finite number, got {v!r}")
-        return float(v)
-
-    def done(self) -> None:
-        unknown = sorted(str(k) for k in set(self.data) - self.used)
-        if unknown:
-            raise self.fail(unknown[0], "unknown key")
-
-
 def parse_assembly(data: object, source: str, where: str = "assembly") -> Assembly:
     """An :class:`Assembly` from a TOML table (see the module's docstring for the keys);
     ``source`` names the file and ``where`` the table in every error message."""
-    t = _Keys(source, where, data)
+    t = Table(source, where, data)
     name = t.string("name")
     raw_axes = t.raw("axis")
     if not isinstance(raw_axes, Sequence) or isinstance(raw_axes, str) or not raw_axes:
         raise t.fail("axis", "expected one or more tables ([[...axis]])")
-    axes = [_parse_axis(_Keys(source, f"{where}.axis[{i}]", raw), i)
+    axes = [_parse_axis(Table(source, f"{where}.axis[{i}]", raw), i)
             for i, raw in enumerate(raw_axes)]
     t.done()
     try:
@@ -227,7 +184,7 @@ def parse_assembly(data: object, source: str, where: str = "assembly") -> Assemb
         raise InputError(f"{source}: {where}: {exc}") from None
 
 
-def _parse_axis(t: _Keys, index: int) -> AxisNominal:
+def _parse_axis(t: Table, index: int) -> AxisNominal:
     name = t.string("name")
     channel = t.raw("channel", index)
     if isinstance(channel, bool) or not isinstance(channel, int) or channel < 0:

@@ -29,6 +29,8 @@ from harness.core.model import (
     STANDARD_GRAVITY_MPS2,
     normal_gravity_mps2,
 )
+from harness.core.tables import Table as _Table
+from harness.core.tables import finite as _finite
 from harness.station.canonical import sha256_hex
 
 #: Unit serials and lot names: letters, digits, '-' and '_', 1–32 characters, ASCII only.
@@ -41,17 +43,6 @@ PLAN_KINDS: tuple[str, ...] = ("sweep", "up-down", "full-circle", "list")
 ADC_MODES: tuple[str, ...] = ("single-shot", "continuous")
 
 
-def _finite(v: Any) -> float | None:
-    """``v`` as a finite float, or None (bools, non-numbers, NaN/inf, ints beyond float)."""
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        return None
-    try:
-        f = float(v)
-    except OverflowError:  # a TOML integer literal with hundreds of digits
-        return None
-    return f if math.isfinite(f) else None
-
-
 def check_name(kind: str, value: object) -> str:
     """A unit serial or lot name, checked before anything touches the disk."""
     if not isinstance(value, str) or not NAME_PATTERN.fullmatch(value) or not value.isascii():
@@ -59,84 +50,6 @@ def check_name(kind: str, value: object) -> str:
         raise InputError(f"{kind} {shown}: expected 1-32 ASCII letters, digits, '-' or '_', "
                          "starting with a letter or digit")
     return value
-
-
-class _Table:
-    """Typed access to one TOML table that remembers which keys were read."""
-
-    def __init__(self, source: str, where: str, data: Any) -> None:
-        if not isinstance(data, dict):
-            raise InputError(f"{source}: {where or 'top level'}: expected a table")
-        self.source = source
-        self.where = where
-        self.data: dict[str, Any] = data
-        self.used: set[str] = set()
-
-    def _name(self, key: str) -> str:
-        shown = key if key and key.isprintable() else repr(key)  # unknown keys: "", "a\nb"
-        return f"{self.where}.{shown}" if self.where else shown
-
-    def fail(self, key: str, what: str) -> InputError:
-        return InputError(f"{self.source}: {self._name(key)}: {what}")
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str, default: Any = ...) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            if default is ...:
-                raise self.fail(key, "missing")
-            return default
-        return self.data[key]
-
-    def string(self, key: str, default: Any = ...) -> str:
-        v = self.raw(key, default)
-        if not isinstance(v, str) or not v:
-            raise self.fail(key, f"expected a non-empty string, got {v!r}")
-        return v
-
-    def number(self, key: str, default: Any = ..., *, lo: float | None = None,
-               hi: float | None = None, positive: bool = False) -> float:
-        v = self.raw(key, default)
-        f = _finite(v)
-        if f is None:
-            raise self.fail(key, f"expected a finite number, got {v!r}")
-        if positive and not f > 0:
-            raise self.fail(key, f"expected a positive number, got {v!r}")
-        if (lo is not None and f < lo) or (hi is not None and f > hi):
-            raise self.fail(key, f"expected a number in [{lo}, {hi}], got {v!r}")
-        return f
-
-    def integer(self, key: str, default: Any = ..., *, lo: int | None = None,
-                hi: int | None = None) -> int:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.fail(key, f"expected an integer, got {v!r}")
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            raise self.fail(key, f"expected an integer in [{lo}, {hi}], got {v!r}")
-        return v
-
-    def boolean(self, key: str, default: Any = ...) -> bool:
-        v = self.raw(key, default)
-        if not isinstance(v, bool):
-            raise self.fail(key, f"expected true or false, got {v!r}")
-        return v
-
-    def table(self, key: str, default: Any = ...) -> _Table:
-        v = self.raw(key, default)
-        return _Table(self.source, self._name(key), v)
-
-    def tables(self, key: str) -> list[_Table]:
-        v = self.raw(key)
-        if not isinstance(v, list) or not v:
-            raise self.fail(key, "expected one or more tables ([[...]])")
-        return [_Table(self.source, f"{self._name(key)}[{i}]", t) for i, t in enumerate(v)]
-
-    def done(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise self.fail(unknown[0], "unknown key")
 
 
 def _load_toml(path: Path, what: str) -> tuple[dict[str, Any], bytes]:
