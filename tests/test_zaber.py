@@ -271,8 +271,12 @@ QUERY_ERRORS = {"drop": DeviceNotAnswering, "lost_command": DeviceNotAnswering,
 def test_a_persistent_reply_fault_raises_the_typed_error_and_never_a_position(
         station: Station, fault: str) -> None:
     station.stage.move_to(25.0)
-    station.sim.inject(fault, count=None, delay_s=LATE_S)
-    check = _within((1 + station.stage.max_retries) * 2 * TIMEOUT_S + 0.5)
+    # every reply later than the whole exchange (each attempt waits up to two timeouts: a
+    # matching line read within the port timeout after its deadline is still taken): with
+    # LATE_S, twice one timeout, the reply to one attempt could land in a later attempt's wait
+    exchange_s = (1 + station.stage.max_retries) * 2 * TIMEOUT_S
+    station.sim.inject(fault, count=None, delay_s=exchange_s + LATE_S)
+    check = _within(exchange_s + 0.5)
     with pytest.raises(QUERY_ERRORS[fault]):
         station.stage.position()
     check()
