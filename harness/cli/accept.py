@@ -73,10 +73,7 @@ def register(sub: Any) -> None:
                                    "unreadable.")
     v.add_argument("paths", nargs="+", type=Path, metavar="PATH",
                    help="a passport, a journal, a lot folder or a reports root (its lots)")
-    v.add_argument("--trusted-keys", type=Path, metavar="KEYS",
-                   help="a public key file (.pub.json) or a folder of them (else "
-                        "HARNESS_TRUSTED_KEYS); a simulated reports root trusts its own "
-                        "simulated key")
+    _trusted_keys(v, "a public key file (.pub.json) or a folder of them")
     v.set_defaults(func=run_verify)
 
     r = sub.add_parser("replay", help="recompute a passport from its journal alone",
@@ -92,9 +89,7 @@ def register(sub: Any) -> None:
                                                      "file)")
     r.add_argument("--key-file", type=Path, help="the station's private key (a simulated "
                                                  "journal: its reports root's simulated key)")
-    r.add_argument("--trusted-keys", type=Path, metavar="KEYS",
-                   help="public keys the journal's signature must verify under (else "
-                        "HARNESS_TRUSTED_KEYS)")
+    _trusted_keys(r, "public keys the journal's signature must verify under")
     r.set_defaults(func=run_replay)
 
     h = sub.add_parser("report", help="HTML report of a passport, or a lot summary of several",
@@ -104,9 +99,14 @@ def register(sub: Any) -> None:
     h.add_argument("passports", nargs="+", type=Path, metavar="PASSPORT",
                    help="one passport: a unit page; several: the lot page")
     h.add_argument("-o", "--output", type=Path, required=True, help="HTML file to write")
-    h.add_argument("--trusted-keys", type=Path, metavar="KEYS",
-                   help="public keys to verify with (else HARNESS_TRUSTED_KEYS)")
+    _trusted_keys(h, "public keys to verify with")
     h.set_defaults(func=run_report)
+
+
+def _trusted_keys(parser: Any, what: str) -> None:
+    parser.add_argument("--trusted-keys", type=Path, metavar="KEYS",
+                        help=f"{what} (else HARNESS_TRUSTED_KEYS); a simulated reports root "
+                             "trusts its own simulated key")
 
 
 def _pytest_args(args: argparse.Namespace) -> list[str]:

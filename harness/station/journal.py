@@ -84,8 +84,8 @@ class JournalError(HarnessError):
 
 @dataclass(frozen=True)
 class Signature:
-    """One ``sig`` record: the chain head it signs (among the plate's ``heads``) and how many
-    records it covers."""
+    """One ``sig`` record: the chain head it signs (among the plate's ``heads``), how many
+    records it covers and where its line ends (bytes from the journal's start)."""
 
     line: int
     head: str
@@ -93,6 +93,7 @@ class Signature:
     signature: str
     covers: int
     heads: tuple[str, ...] = ()
+    end: int = 0
 
     @property
     def message(self) -> bytes:
@@ -109,8 +110,11 @@ class Journal:
     records: tuple[dict[str, Any], ...]
     last_hash: str
     signatures: tuple[Signature, ...] = ()
-    #: byte length of the journal up to its last ``sig`` line (what ``--resume`` keeps)
-    signed_bytes: int = 0
+
+    @property
+    def signed_bytes(self) -> int:
+        """Byte length of the journal up to its last ``sig`` line (what ``--resume`` keeps)."""
+        return self.signatures[-1].end if self.signatures else 0
 
     @property
     def unsigned(self) -> int:
@@ -198,7 +202,7 @@ def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> J
     signatures: list[Signature] = []
     prev = GENESIS
     ended: str | None = None
-    offset = signed_bytes = 0
+    offset = 0
     for i, raw in enumerate(body, start=1):
         offset += len(raw) + 1
         try:
@@ -219,8 +223,7 @@ def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> J
                     not all(isinstance(h, str) and h.isascii() for h in heads):
                 raise JournalError(name, i, "malformed 'sig' record")
             signatures.append(Signature(i, prev, rec["key_id"], rec["signature"], len(records),
-                                        tuple(heads)))
-            signed_bytes = offset
+                                        tuple(heads), offset))
             prev = sha256_hex(raw)
             continue
         if ended and not (rec["type"] == "event" and rec.get("kind") == "resume"):
@@ -237,7 +240,7 @@ def parse_journal(name: str, data: bytes, *, allow_torn_tail: bool = False) -> J
     end_signed = bool(signatures) and signatures[-1].covers == len(records)
     if torn and ended == "complete" and end_signed:  # a kill tore the end's own signature
         raise JournalError(name, len(lines), "bytes after the 'end' record of a complete run")
-    return Journal(name, tuple(records), prev, tuple(signatures), signed_bytes)
+    return Journal(name, tuple(records), prev, tuple(signatures))
 
 
 @dataclass(frozen=True)

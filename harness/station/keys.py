@@ -97,22 +97,19 @@ class Signer:
     simulated: bool = False
     count: int = 0
     elapsed_s: float = 0.0
+    #: the raw public key and its id, derived once (the id is asked at every journal sync)
+    public_raw: bytes = field(init=False, repr=False)
+    key_id: str = field(init=False)
 
-    @property
-    def key_id(self) -> str:
-        cached: str | None = self.__dict__.get("_key_id")
-        if cached is None:  # asked at every sync: computed once
-            raw = self.private.public_key().public_bytes(serialization.Encoding.Raw,
-                                                         serialization.PublicFormat.Raw)
-            cached = self.__dict__["_key_id"] = key_id_of(raw)
-        return cached
+    def __post_init__(self) -> None:
+        self.public_raw = self.private.public_key().public_bytes(
+            serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+        self.key_id = key_id_of(self.public_raw)
 
     def verifies(self, signature_b64: Any, message: bytes) -> bool:
         """Whether this key made ``signature_b64`` over ``message``."""
-        raw = self.private.public_key().public_bytes(serialization.Encoding.Raw,
-                                                     serialization.PublicFormat.Raw)
-        return PublicKey(self.key_id, "", self.simulated, raw, "").verifies(signature_b64,
-                                                                            message)
+        return PublicKey(self.key_id, "", self.simulated, self.public_raw, "").verifies(
+            signature_b64, message)
 
     def sign(self, message: bytes) -> str:
         t0 = time.perf_counter()
@@ -331,10 +328,9 @@ def sim_signer(reports_root: Path) -> Signer:
     folder = sim_key_dir(reports_root)
     private_path = folder / f"{SIM_STATION_ID}.key"
     if not private_path.exists():
-        with contextlib.suppress(InputError):  # a parallel first use made it: load theirs
+        # a parallel first use made it: load theirs (a key file is linked in only once whole)
+        with contextlib.suppress(InputError):
             init_keys(folder, SIM_STATION_ID, simulated=True)
-        if not (folder / f"{SIM_STATION_ID}.pub.json").exists():  # a creator still writing
-            time.sleep(0.2)
     return load_signer(private_path, label=f"simulated station key {private_path}",
                        simulated=True)
 

@@ -28,7 +28,7 @@ from typing import Any
 from harness.core.errors import HarnessError
 from harness.station.attempts import file_name, parse_file_name
 from harness.station.canonical import file_sha256, sha256_hex
-from harness.station.journal import Journal, JournalError, read_journal
+from harness.station.journal import Journal, JournalError, parse_journal, read_journal
 from harness.station.keys import PublicKey, TrustStore, sim_trust
 from harness.station.manifest import MANIFEST_NAME, ManifestError, read_manifest, signed_bytes
 from harness.station.seal import SealState, read_passport_file, signed_message
@@ -296,28 +296,15 @@ def _computed_from(journal: Path, trace: dict[str, Any]) -> bool:
     the signature that covers its ``journal_records`` records hash to its ``journal_sha256``
     (a resumed journal grows on after its earlier passports)."""
     records, claimed = trace.get("journal_records"), trace.get("journal_sha256")
-    try:
-        data = journal.read_bytes()
-    except OSError:
-        return False
     if type(records) is not int or not isinstance(claimed, str):
         return False
-    if file_sha256(journal) == claimed:
-        return True
-    seen = 0
-    offset = 0
-    for raw in data.split(b"\n")[:-1]:
-        offset += len(raw) + 1
-        # canonical JSON sorts keys: "type" comes last, so a sig record's line, and only its,
-        # ends with its type
-        if raw.endswith(b',"type":"sig"}'):
-            if seen == records:
-                return sha256_hex(data[:offset]) == claimed
-        else:
-            seen += 1
-            if seen > records:
-                return False
-    return False
+    try:
+        data = journal.read_bytes()
+        parsed = parse_journal(str(journal), data, allow_torn_tail=True)
+    except (OSError, JournalError):
+        return False
+    return any(sha256_hex(data[:sig.end]) == claimed
+               for sig in parsed.signatures if sig.covers == records)
 
 
 def _read_json(path: Path) -> Any:
