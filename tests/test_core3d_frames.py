@@ -73,16 +73,28 @@ def test_reversals_give_todays_gravity_signs_for_the_x_axis(name: str) -> None:
 
 def test_reversal_geometry() -> None:
     a, b, c, d = (F.MOUNTINGS_3D[n] for n in "ABCD")
-    # yaw flip: same up, tilt axis reversed; sensor flip about the tilt axis: up reversed
+    # yaw flip: same up, tilt axis reversed; the sensor flip is the same half turn about up
+    # in the unit's frame, and both flips cancel
     assert (b.up, b.tilt) == (a.up, "-z")
-    assert (c.tilt, c.up) == (a.tilt, "-y")
-    assert (d.tilt, d.up) == ("-z", "-y")
-    # the sensor flip is the baseline half a turn further on the table
-    np.testing.assert_allclose(F.up_vector(c, ANGLES), F.up_vector(a, ANGLES + 180.0),
-                               atol=1e-12)
+    assert (c.tilt, c.up) == (b.tilt, b.up)
+    assert (d.tilt, d.up) == (a.tilt, a.up)
+    assert [F.SEAT_SIGNS[n] for n in "ABCD"] == [1, -1, 1, -1]
     # every built-in is a proper rotation of the cube (right-handed frame side, up, tilt)
     for m in F.MOUNTINGS_3D.values():
         assert np.linalg.det(np.array([m.e_side, m.e_up, m.e_tilt])) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("name", ["A", "B", "C", "D"])
+@pytest.mark.parametrize("phase_deg", [0.0, 90.0, 37.0])
+def test_reversals_are_todays_per_axis_model(name: str, phase_deg: float) -> None:
+    # the per-axis model: gravity_sign·g·sin(α + φ_m) with φ_m = φ in A, D and −φ in B, C
+    m = STANDARD_MOUNTINGS[name]
+    phi = math.radians(phase_deg)
+    s = np.array([math.cos(phi), math.sin(phi), 0.0])
+    phase_m = phase_deg if name in "AD" else -phase_deg
+    np.testing.assert_allclose(F.specific_force(name, ANGLES, G) @ s,
+                               m.gravity_sign * G * np.sin(np.radians(ANGLES + phase_m)),
+                               atol=1e-12)
 
 
 def test_aliases_resolve() -> None:

@@ -15,17 +15,22 @@ and the specific force an accelerometer at rest senses is f = g·u (m/s²). With
 cos φ·x̂ + sin φ·ŷ, reads g·sin(α + φ): phase 0 is the two-axis unit's X axis (+x), phase 90°
 its Y axis (+y), exactly the in-plane model of :mod:`harness.core.model`.
 
-The reversals of :data:`harness.core.fit.STANDARD_MOUNTINGS` are orientations of the same unit:
+The reversals of :data:`harness.core.fit.STANDARD_MOUNTINGS` (calibration notes §4) are given
+as the orientation of the *unit's* frame, the frame its passport's directions are in:
 
 - ``B`` yaw flip, the cube turned 180° about the plate normal (up at α = 0): tilt −z, up +y;
-- ``C`` sensor flip, the unit turned 180° about its mounting-face normal, which for the
-  two-axis unit (chip in the tilt plane) is the tilt axis: tilt +z, up −y;
-- ``D`` both flips: tilt −z, up −y.
+- ``C`` sensor flip, the unit remounted 180° about its mounting-face normal (the cube face it
+  sits on points up at α = 0) on the same cube: in the unit's frame the same turn as B,
+  tilt −z, up +y; what differs is the cube, which has not moved;
+- ``D`` both flips: the two half turns cancel in the unit's frame, tilt +z, up +y, while the
+  cube stands yaw-flipped.
 
-An X axis (phase 0) then reads +g·sin α in A and D and −g·sin α in B and C: the gravity signs
-of today's per-axis reversal model. (The in-plane model's split of Δα into table, face and
-sensor parts has no counterpart here: in 3-D those errors are absorbed into each axis's
-estimated direction in the cube frame of the first mounting.)
+An axis at phase φ in the tilt plane then reads g·sin(α + φ) in A and D and −g·sin(α − φ) in B
+and C: today's per-axis reversal model with phase −φ in B and C. Which cube face carries the
+unit (the cube's own seat error, whose sign the yaw flip reverses) is not a direction of the
+unit: :data:`SEAT_SIGNS` records it for the mountings that flip the cube, and the table-zero /
+face / sensor split of Δα stays the per-axis reversal fit's (:mod:`harness.core.fit`). In 3-D
+those errors are absorbed into each axis's estimated direction.
 
 One tilt plane shows gravity only in the span of e_up and e_side, so an axis's component along
 the tilt axis is not identified; ``tilt-x`` and ``tilt-y`` turn the cube (cyclic permutations of
@@ -133,12 +138,16 @@ MOUNTINGS_3D: Mapping[str, Mounting3D] = MappingProxyType({
     for m in (
         Mounting3D("A", tilt="+z", up="+y"),  # baseline: the two-axis unit's X, Y in the plane
         Mounting3D("B", tilt="-z", up="+y"),  # yaw flip: 180° about up
-        Mounting3D("C", tilt="+z", up="-y"),  # sensor flip: 180° about the chip (tilt) normal
-        Mounting3D("D", tilt="-z", up="-y"),  # both flips
+        Mounting3D("C", tilt="-z", up="+y"),  # sensor flip: the unit turned 180° about up
+        Mounting3D("D", tilt="+z", up="+y"),  # both flips: the unit's two half turns cancel
         Mounting3D("tilt-x", tilt="+x", up="+z"),  # tilt plane y-z: brings z into a plane
         Mounting3D("tilt-y", tilt="+y", up="+x"),  # tilt plane z-x
     )
 })
+#: The sign with which the cube's seat error (a rotation about the tilt axis, the face
+#: non-parallelism e1 of calibration notes §4) enters each built-in reversal: the yaw flip
+#: (B, and D with it) turns the cube over on the plate, the sensor flip (C) leaves it.
+SEAT_SIGNS: Mapping[str, int] = MappingProxyType({"A": 1, "B": -1, "C": 1, "D": -1})
 #: Other names of the built-ins (those of :data:`harness.core.fit.MOUNTING_ALIASES`, and
 #: ``tilt-z`` for A).
 MOUNTING_3D_ALIASES: Mapping[str, str] = MappingProxyType({
