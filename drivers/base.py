@@ -197,6 +197,11 @@ class Channel(abc.ABC):
         """Release the channel (the bus belongs to its owner)."""
 
 
+#: The prompt asking the operator to remount the units (params: ``mounting``, the built-in
+#: mounting name of :mod:`harness.core.frames`, and the 0-based ``run``); answered "ok".
+PROMPT_REMOUNT = "remount"
+
+
 @dataclass(frozen=True)
 class Prompt:
     """A structured question: ``id`` and ``params`` are for scripts and simulators, ``text`` for

@@ -24,6 +24,7 @@ from drivers.base import Channel, Clock, Operator, Positioner, Samples
 from drivers.i2c import open_bus as open_bus
 from drivers.i2c import require_addresses as require_addresses
 from drivers.transport import open_serial
+from harness.core.assembly import Assembly
 from harness.core.errors import InputError
 
 if TYPE_CHECKING:
@@ -223,8 +224,8 @@ def simulated_plate(slots: Sequence[SlotConfig], stage: Positioner, clock: Clock
 
 def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-ascii",
                       faulty: Sequence[str] = (), time_scale: float | None = None,
-                      use_pty: bool = True, motion: Mapping[str, Any] | None = None
-                      ) -> SimStation:
+                      use_pty: bool = True, motion: Mapping[str, Any] | None = None,
+                      assembly: Assembly | None = None) -> SimStation:
     """The built-in simulated station (:func:`drivers.sim.station.build_sim_station`, whose
     defaults these are)."""
     # looked up when called, so that a test replacing the simulator's factory reaches every
@@ -232,7 +233,22 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
     from drivers.sim import station
 
     return station.build_sim_station(n_units=n_units, seed=seed, stage=stage, faulty=faulty,
-                                     time_scale=time_scale, use_pty=use_pty, motion=motion)
+                                     time_scale=time_scale, use_pty=use_pty, motion=motion,
+                                     assembly=assembly)
+
+
+def sim_truth(sim: SimStation) -> dict[str, Any]:
+    """The simulated units' true numbers as JSON (:func:`drivers.sim.units.truth`)."""
+    from drivers.sim.units import truth
+
+    return truth(sim.units)
+
+
+def sim_mountings_3d() -> tuple[str, ...]:
+    """The simulated station's default mountings for a 3-D assembly (repeated to the runs)."""
+    from drivers.sim.station import SIM_MOUNTINGS_3D
+
+    return SIM_MOUNTINGS_3D
 
 
 def sim_serial(index: int) -> str:

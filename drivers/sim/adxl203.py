@@ -20,6 +20,12 @@ Sensed acceleration along an axis of nominal phase φ at table angle α (x = α 
 
     a = g·sin(x) + c·g·cos(x) + K2·(g·sin x)² + δa + D·t + TC·(T(t) − 25 °C)
 
+That is the in-plane axis of the two-axis unit in mounting A. In general the axis has a true
+unit direction s in the unit's frame (:attr:`AxisErrors.direction`; for an in-plane axis
+(cos(φ + Δα), sin(φ + Δα), 0), with the cross-axis direction p = (−sin, cos, 0) of the same
+angle) and the world's mounting gives gravity's direction u (:mod:`harness.core.frames`), so
+``g·sin x`` is ``g·s·u`` and ``g·cos x`` is ``g·p·u`` — the same numbers in mounting A.
+
 and ``Vout = Vs/2 + a·S/((1 + e)·g_n)``: with the ADS1100 this gives exactly the harness model
 ``N = (g·sin(α + φ + Δα) + δa)/(k0·(1 + e))`` when c = K2 = D = TC = 0, i.e. ``scale_error`` e
 is the passport's dk/k0 (k0 from the nominal sensitivity at the unit's supply, g_n = 9.80665).
@@ -79,6 +85,7 @@ from harness.core.chainnoise import enbw_hz as enbw_hz
 from harness.core.chainnoise import filter_f3db_hz as filter_f3db_hz
 from harness.core.chainnoise import lag_correlation as lag_correlation
 from harness.core.chainnoise import sample_noise_v as sample_noise_v
+from harness.core.frames import Mounting3D
 from harness.core.model import STANDARD_GRAVITY_MPS2
 
 _BLOCK_SAMPLES = 1024  # conversions per block of pre-drawn normals
@@ -162,6 +169,7 @@ class AxisErrors:
     k2_per_mps2: float = 0.0
     drift_mps2_per_s: float = 0.0
     tempco_mps2_per_degc: float = 0.0
+    direction: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in ("phase_deg", "bias_mps2", "scale_error", "misalignment_deg", "cross_axis",
@@ -170,6 +178,23 @@ class AxisErrors:
                 raise ValueError(f"{name}: expected a finite number")
         if not self.scale_error > -0.5:
             raise ValueError(f"scale_error {self.scale_error!r}: expected > −0.5")
+        d = self.direction
+        if d is not None:
+            if len(d) != 3 or not all(math.isfinite(c) for c in d) \
+                    or abs(math.sqrt(sum(c * c for c in d)) - 1.0) > 1e-9:
+                raise ValueError(f"direction {d!r}: expected a unit vector of 3 finite numbers")
+            if self.cross_axis or self.misalignment_deg:
+                raise ValueError("direction: a 3-D direction already holds the misalignment "
+                                 "and the cross-axis sensitivity; give them as 0")
+
+    def vectors(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The true sensitivity direction s and the cross-axis direction p (unit frame): a 3-D
+        ``direction`` with no cross-axis term, or the in-plane pair at φ + Δα."""
+        if self.direction is not None:
+            return (float(self.direction[0]), float(self.direction[1]),
+                    float(self.direction[2])), (0.0, 0.0, 0.0)
+        x = math.radians(self.phase_deg + self.misalignment_deg)
+        return (math.cos(x), math.sin(x), 0.0), (-math.sin(x), math.cos(x), 0.0)
 
 
 @dataclass(frozen=True)
@@ -284,16 +309,36 @@ class Adxl203Axis:
         self._errors = errors
         self._v_per_mps2 = (self.spec.sensitivity_v_per_g
                             / ((1.0 + errors.scale_error) * STANDARD_GRAVITY_MPS2))
-        self._phase_rad = math.radians(errors.phase_deg + errors.misalignment_deg)
+        self._projections: dict[Mounting3D, tuple[float, float, float, float]] = {}
 
     # --- deterministic part --------------------------------------------------------------
 
-    def sensed_mps2(self, angle_deg: float, t_s: float) -> float:
-        """Noise-free acceleration the axis senses at table angle ``angle_deg``, time ``t_s``."""
+    def _projection(self, m: Mounting3D) -> tuple[float, float, float, float]:
+        """(s·e_up, s·e_side, p·e_up, p·e_side) in mounting m: u(α)·s = cos α·s·e_up +
+        sin α·s·e_side, computed once per mounting (a conversion needs only two products)."""
+        got = self._projections.get(m)
+        if got is None:
+            s, p = self.errors.vectors()
+            up, side = m.e_up.tolist(), m.e_side.tolist()
+
+            def dot(a: tuple[float, float, float], b: list[float]) -> float:
+                return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+            got = self._projections[m] = (dot(s, up), dot(s, side), dot(p, up), dot(p, side))
+        return got
+
+    def sensed_mps2(self, angle_deg: float, t_s: float,
+                    mounting: Mounting3D | None = None) -> float:
+        """Noise-free acceleration the axis senses with the unit turned ``angle_deg`` about the
+        tilt axis in ``mounting`` (default: the world's), at time ``t_s``."""
         e = self.errors
-        x = math.radians(angle_deg) + self._phase_rad
-        along = self.g_mps2 * math.sin(x)
-        a = along + e.cross_axis * self.g_mps2 * math.cos(x) + e.k2_per_mps2 * along * along
+        s_up, s_side, p_up, p_side = self._projection(
+            self.world.mounting if mounting is None else mounting)
+        a_rad = math.radians(angle_deg)
+        ca, sa = math.cos(a_rad), math.sin(a_rad)
+        along = self.g_mps2 * (ca * s_up + sa * s_side)
+        a = along + e.k2_per_mps2 * along * along
+        if e.cross_axis:
+            a += e.cross_axis * self.g_mps2 * (ca * p_up + sa * p_side)
         a += e.bias_mps2 + e.drift_mps2_per_s * t_s
         if e.tempco_mps2_per_degc and self.temperature_c is not None:
             a += e.tempco_mps2_per_degc * (self.temperature_c(t_s) - self.reference_temperature_c)
@@ -310,7 +355,8 @@ class Adxl203Axis:
     def mean_output_v(self, t_start_s: float, duration_s: float) -> float:
         """Mean output voltage over a conversion window (signal at the current table angle,
         time-dependent terms at the window's middle, noise averaged exactly)."""
-        sensed = self.sensed_mps2(self.world.table_angle_deg(), t_start_s + duration_s / 2.0)
+        mounting, angle = self.world.orientation()
+        sensed = self.sensed_mps2(angle, t_start_s + duration_s / 2.0, mounting)
         noise = self._noise_mean_v(t_start_s, duration_s) if self._noisy else 0.0
         return self.output_v(sensed, noise)
 

@@ -5,6 +5,10 @@ the :class:`~drivers.sim.world.World`'s table angle becomes the target plus a se
 takes ``settle_s`` station seconds doing it, then answers ``ok`` (expect ``"confirm"``) or the
 reference inclinometer's reading of the true angle (expect ``"float"``). So ManualStage runs its
 production code, and the simulated sensors see the tilt the person actually set.
+
+For ``remount`` (the acquisition's prompt between runs of different mountings) the person turns
+the units into the mounting asked for — the World's mounting becomes it — taking ``remount_s``
+station seconds, and answers ``ok``.
 """
 
 from __future__ import annotations
@@ -12,12 +16,13 @@ from __future__ import annotations
 import math
 from decimal import Decimal
 
-from drivers.base import Operator, Prompt
+from drivers.base import PROMPT_REMOUNT, Operator, Prompt
 from drivers.errors import OperatorAbort
 from drivers.manual import PROMPT_HOME, PROMPT_SET_ANGLE
 from drivers.operators import UnscriptedPromptError
 from drivers.sim.noise import stream
 from drivers.sim.world import World
+from harness.core.errors import InputError
 
 SOURCE = "simulated operator"
 
@@ -31,6 +36,7 @@ class SimOperator(Operator):
       degrees (readings are rounded to it; 0 = unrounded);
     - ``inclinometer_noise_deg``: 1σ of the inclinometer's reading noise, degrees;
     - ``settle_s``: station seconds the person takes to set the fixture (``clock.sleep``);
+    - ``remount_s``: station seconds the person takes to remount the units;
     - ``abort_at_prompt``: fault injection — at this prompt (1-based count over the operator's
       life) the person aborts: :class:`OperatorAbort` is raised.
 
@@ -41,11 +47,12 @@ class SimOperator(Operator):
 
     def __init__(self, world: World, *, setting_error_deg: float = 0.0,
                  inclinometer_resolution_deg: float = 0.01, inclinometer_noise_deg: float = 0.0,
-                 settle_s: float = 0.0, abort_at_prompt: int | None = None) -> None:
+                 settle_s: float = 0.0, abort_at_prompt: int | None = None,
+                 remount_s: float = 0.0) -> None:
         for name, value in (("setting_error_deg", setting_error_deg),
                             ("inclinometer_resolution_deg", inclinometer_resolution_deg),
                             ("inclinometer_noise_deg", inclinometer_noise_deg),
-                            ("settle_s", settle_s)):
+                            ("settle_s", settle_s), ("remount_s", remount_s)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} {value!r}: expected a non-negative number")
         if abort_at_prompt is not None and abort_at_prompt < 1:
@@ -55,6 +62,7 @@ class SimOperator(Operator):
         self._resolution = float(inclinometer_resolution_deg)
         self._noise_sigma = float(inclinometer_noise_deg)
         self._settle_s = float(settle_s)
+        self.remount_s = float(remount_s)
         self._abort_at = abort_at_prompt
         # Decimals a reading shows: those of the resolution (0.01 -> 2, 0.25 -> 2, 1 -> 0).
         exponent = Decimal(repr(self._resolution)).normalize().as_tuple().exponent
@@ -79,12 +87,16 @@ class SimOperator(Operator):
         key = prompt.key()
         if self._abort_at is not None and self._prompts == self._abort_at:
             raise OperatorAbort(f"{SOURCE}: abort injected at prompt {self._prompts} ({key!r})")
+        if prompt.id == PROMPT_REMOUNT:
+            return self._remount(prompt)
         if prompt.id == PROMPT_HOME:
             target = 0.0
         elif prompt.id == PROMPT_SET_ANGLE:
             target = _target(prompt)
         else:
-            raise UnscriptedPromptError(key, SOURCE, "it only sets angles (home, set_angle)")
+            raise UnscriptedPromptError(key, SOURCE,
+                                        "it only sets angles and remounts (home, set_angle, "
+                                        "remount)")
         if prompt.expect not in ("confirm", "float"):
             raise UnscriptedPromptError(key, SOURCE, f"cannot answer expect={prompt.expect!r}")
         context = self._world.context
@@ -105,6 +117,15 @@ class SimOperator(Operator):
 
     def tell(self, text: str) -> None:
         self._told.append(text)
+
+    def _remount(self, prompt: Prompt) -> str:
+        name = prompt.params.get("mounting")
+        try:
+            self._world.set_mounting(str(name))
+        except InputError as exc:  # a mounting this world does not know
+            raise UnscriptedPromptError(prompt.key(), SOURCE, str(exc)) from None
+        self._world.clock.sleep(self.remount_s)
+        return "ok"
 
     def _display(self, deg: float) -> str:
         """What the inclinometer display shows for ``deg``: rounded to the resolution."""

@@ -19,7 +19,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.base import Operator, Prompt, VirtualClock
+from drivers.base import PROMPT_REMOUNT, Operator, Prompt, VirtualClock
 from drivers.sim import smc100_sim, zaber_sim
 from drivers.sim.cia402_sim import FAULT_NAMES as CIA402_FAULTS
 from drivers.sim.cia402_sim import Cia402DriveSim, unique_channel
@@ -27,13 +27,21 @@ from drivers.sim.i2c_bus import SimI2cBus
 from drivers.sim.operator_sim import SimOperator
 from drivers.sim.serial_transport import REGISTRY, PtyServer
 from drivers.sim.smc100_sim import Smc100Simulator
-from drivers.sim.units import SimUnit, SimUnitRig, attach_plate, draw_units
+from drivers.sim.units import (
+    SimUnit,
+    SimUnitRig,
+    attach_plate,
+    draw_assembly_unit,
+    draw_units,
+    units_per_bus,
+)
 from drivers.sim.world import World
 from drivers.sim.zaber_sim import DEFAULT_DEG_PER_STEP, ZaberSimulator
 from drivers.smc100_codec import StateKind
+from harness.core.assembly import Assembly
+from harness.core.stationtime import REMOUNT_S
 
 SIM_STAGES: tuple[str, ...] = ("zaber-ascii", "smc100", "cia402", "manual")
-UNITS_PER_BUS = 4
 SIM_PREFIX = "SIM-"
 #: Sweep of the simulated station: the paper's plan, 16 samples (2 s at 8 SPS) per position.
 SIM_SAMPLES = 16
@@ -42,6 +50,15 @@ SIM_SETTLE_S = 1.0
 SIM_PLAN: Mapping[str, Any] = {"kind": "sweep", "start_deg": 0.0, "stop_deg": 90.0,
                                "step_deg": 1.0, "samples": SIM_SAMPLES, "settle_s": SIM_SETTLE_S}
 SIM_RUNS = 4
+#: A 3-D assembly's default mountings on the simulated station, run by run (repeated to the
+#: runs), and its held-out orientations: the cube turned so that the two tilt planes together
+#: see every direction, twice; then orientations of a third tilt plane and of the yaw flip that
+#: the fit never sees.
+SIM_MOUNTINGS_3D: tuple[str, ...] = ("A", "tilt-x")
+SIM_HOLDOUT_3D: tuple[Mapping[str, Any], ...] = (
+    {"mounting": "tilt-y", "angles_deg": [15.0, 45.0, 75.0]},
+    {"mounting": "B", "angles_deg": [20.0, 50.0, 80.0]},
+)
 #: Real-time reply timeouts of the simulated station's stage drivers (the simulators answer in
 #: microseconds; the margin is for a loaded machine, where a late ordinary reply would look like
 #: an injected fault): serial stages, and the CiA 402 SDO client.
@@ -69,21 +86,37 @@ class SimStation:
     #: the ``[table]`` of the station file: travel and motion of the simulated stage
     table_limits: dict[str, float] = field(default_factory=dict)
     closers: list[Callable[[], None]] = field(default_factory=list)
+    #: the units' 3-D assembly (None: today's two-axis unit)
+    assembly: Assembly | None = None
 
     def station_table(self, *, product_spec: str, reports_dir: str, runs: int = SIM_RUNS,
                       plan: dict[str, Any] | None = None, data_rate_sps: int = 8,
-                      mountings: Sequence[str] | None = None) -> dict[str, Any]:
+                      mountings: Sequence[str] | None = None,
+                      holdout: Sequence[Mapping[str, Any]] | None = None) -> dict[str, Any]:
         """A station file's content for this plate (the embedded default station); ``plan``
-        (a ``[plan]`` table), ``data_rate_sps`` and ``mountings`` replace the defaults."""
+        (a ``[plan]`` table), ``data_rate_sps``, ``mountings`` and ``holdout`` (``[[holdout]]``
+        tables) replace the defaults. A 3-D assembly's plate gets its ``assembly`` table and,
+        by default, :data:`SIM_MOUNTINGS_3D` repeated to the runs and :data:`SIM_HOLDOUT_3D`.
+        An in-plane axis at phase φ reads at phase −φ in the reversals B and C (the unit is
+        turned half about up), which its ``phase_deg`` table says."""
+        if self.assembly is not None and mountings is None:
+            mountings = [SIM_MOUNTINGS_3D[r % len(SIM_MOUNTINGS_3D)] for r in range(runs)]
+        if self.assembly is not None and holdout is None:
+            holdout = SIM_HOLDOUT_3D
+        used = list(dict.fromkeys(mountings or ["A"]))
         slots = []
         for rig in self.rigs:
-            slots.append({
-                "unit": rig.unit.serial, "bus": rig.bus_number,
-                "axis": [{"name": c.axis, "address": c.address, "data_rate_sps": data_rate_sps,
-                          "pga": 1,
-                          "vdd_v": 5.0, "sensitivity_v_per_g": 1.0,
-                          "phase_deg": c.sensor.errors.phase_deg} for c in rig.channels],
-            })
+            axes = []
+            for c in rig.channels:
+                axis: dict[str, Any] = {"name": c.axis, "address": c.address,
+                                        "data_rate_sps": data_rate_sps, "pga": 1,
+                                        "vdd_v": 5.0, "sensitivity_v_per_g": 1.0}
+                if self.assembly is None:
+                    phi = c.sensor.errors.phase_deg
+                    axis["phase_deg"] = {m: -phi if m in ("B", "C") and phi else phi
+                                         for m in used}
+                axes.append(axis)
+            slots.append({"unit": rig.unit.serial, "bus": rig.bus_number, "axis": axes})
         table: dict[str, Any] = {
             "station_id": "sim",
             "stage": dict(self.stage_table),
@@ -96,6 +129,12 @@ class SimStation:
         }
         if mountings is not None:
             table["mountings"] = list(mountings)
+        if holdout:
+            table["holdout"] = [dict(h) for h in holdout]
+        if self.assembly is not None:
+            table["assembly"] = {"name": self.assembly.name, "axis": [
+                {"name": a.name, "channel": a.channel, "direction": list(a.direction)}
+                for a in self.assembly.axes]}
         return table
 
     def bus(self, number: int) -> SimI2cBus:
@@ -386,13 +425,16 @@ def _serve(device: Any, prefix: str, use_pty: bool, closers: list[Callable[[], N
 
 def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-ascii",
                       faulty: Sequence[str] = (), time_scale: float | None = None,
-                      use_pty: bool = True, motion: Mapping[str, Any] | None = None
-                      ) -> SimStation:
+                      use_pty: bool = True, motion: Mapping[str, Any] | None = None,
+                      assembly: Assembly | None = None) -> SimStation:
     """A simulated plate of ``n_units`` units (SIM-0001…) on ``stage``; ``faulty`` serials get
     errors outside the product limits. ``motion`` (a station file's ``[table]``: ``min_deg``,
     ``max_deg``, ``max_speed_deg_s``, ``accel_deg_s2``, ``in_position_s``) replaces the
     simulated table's travel and the motorised stages' motion (the manual stage's operator
-    keeps their own pace)."""
+    keeps their own pace). ``assembly``: units of that 3-D assembly (None or ``two-axis``:
+    today's unit). A simulated person remounts the plate when asked (``REMOUNT_S`` each)."""
+    if assembly is not None and assembly.name == "two-axis":
+        assembly = None
     if stage not in SIM_STAGES:
         raise ValueError(f"sim stage {stage!r}: expected one of {', '.join(SIM_STAGES)}")
     if not 1 <= n_units <= 32:
@@ -404,10 +446,15 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
                          f"({serials[0]}…{serials[-1]})")
     clock = VirtualClock(time_scale=time_scale)
     world = World(clock, seed=seed)
-    units = draw_units(n_units, seed, prefix=SIM_PREFIX,
-                       faulty=[serials.index(s) for s in faulty])
+    if assembly is None:
+        units = draw_units(n_units, seed, prefix=SIM_PREFIX,
+                           faulty=[serials.index(s) for s in faulty])
+    else:
+        units = [draw_assembly_unit(s, seed, assembly, in_spec=s not in faulty)
+                 for s in serials]
+    per_bus = units_per_bus(units)
     buses = {n: SimI2cBus(n, clock=clock)
-             for n in range(1, (n_units - 1) // UNITS_PER_BUS + 2)}
+             for n in range(1, (n_units - 1) // per_bus + 2)}
     rigs = attach_plate(world, list(buses.values()), units)
     closers: list[Callable[[], None]] = []
     operator: Operator | None = None
@@ -444,14 +491,21 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
         stage_sim = _StationOperator(world, settle_s=5.0,
                                      inclinometer_resolution_deg=0.001)
         operator = stage_sim
+        stage_sim.remount_s = REMOUNT_S
         # a person takes the operator's 5 s per setting, whatever the distance
         m = {**given, "max_speed_deg_s": 1000.0, "in_position_s": 5.0}
         m.pop("accel_deg_s2", None)
         table = {"driver": "manual", "mode": "read-back", "tolerance_deg": 0.2,
                  "model": "simulated manual tilt fixture"}
+    if operator is None:  # a motorised stage: the person only remounts the plate
+        operator = RemountingOperator(world, remount_s=REMOUNT_S)
     limits.update({k: v for k, v in m.items() if v is not None})
     return SimStation(clock, world, units, rigs, buses, table, operator, stage_sim, limits,
-                      closers)
+                      closers, assembly=assembly)
+
+
+class RemountingOperator(SimOperator):
+    """The simulated person beside a motorised stage: remounts the plate when asked."""
 
 
 class WorldFollowingOperator(Operator):
@@ -467,6 +521,8 @@ class WorldFollowingOperator(Operator):
         if prompt.id in ("set_angle", "home"):
             deg = float(prompt.params.get("deg", 0.0))
             self._world.attach_table(lambda _t_s: deg)
+        elif prompt.id == PROMPT_REMOUNT:
+            self._world.set_mounting(str(prompt.params.get("mounting")))
         return self._inner.ask(prompt)
 
     def tell(self, text: str) -> None:

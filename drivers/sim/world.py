@@ -7,6 +7,16 @@ inclinometer) reports; the *true* angle the units see is that plus the table's a
 plus an optional function of the angle, ``table_error_fn`` — for example a
 :class:`TableAngleError` with an eccentricity term ``e1·sin(α)``, a gear-ratio (angle scale)
 error ``s·α`` and a periodic encoder error ``A·sin(2π·α/P + ψ)``.
+
+The world also knows how the units sit on the table: the *mounting*
+(:mod:`harness.core.frames`: which unit axis lies along the tilt axis and which is up at 0°),
+changed only by the (simulated or real) person who remounts the plate, and the *seat error* of
+the cube face the units sit on: a small rotation about the tilt axis that adds to the angle the
+units see. The built-in reversals share one cube face, whose non-parallelism
+``face_error_deg`` (e1 of calibration notes §4) enters with the sign
+:data:`harness.core.frames.SEAT_SIGNS` gives (the yaw flip turns the cube over); any other
+mounting sits on a face of its own, ``seat_errors_deg[name]`` (default 0). The gravity a unit
+senses is then ``g·u(mounting, α_true + seat)`` in the unit's frame.
 """
 
 from __future__ import annotations
@@ -17,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers.base import Clock
+from harness.core.frames import SEAT_SIGNS, Mounting3D, resolve_mounting3d
 
 AngleSource = Callable[[float], float]
 #: Angle-dependent table error: reported angle (deg) → error of the true angle (deg).
@@ -79,6 +90,38 @@ class World:
         self._source: AngleSource = lambda _t: 0.0
         self._context: tuple[int, ...] = (0, 0)
         self._lock = threading.Lock()
+        self.face_error_deg = 0.0
+        self.seat_errors_deg: dict[str, float] = {}
+        self._mounting = resolve_mounting3d("A")
+
+    @property
+    def mounting(self) -> Mounting3D:
+        """How the units sit on the table now (the baseline A until someone remounts them)."""
+        with self._lock:
+            return self._mounting
+
+    def set_mounting(self, mounting: Mounting3D | str) -> None:
+        """The person has remounted the units in ``mounting`` (a built-in name or a
+        :class:`~harness.core.frames.Mounting3D`)."""
+        m = resolve_mounting3d(mounting)
+        with self._lock:
+            self._mounting = m
+
+    def seat_error_deg(self, mounting: Mounting3D | None = None) -> float:
+        """Rotation about the tilt axis (deg) of the face the units sit on in ``mounting``
+        (default: the present one): ±``face_error_deg`` for the built-in reversals A–D,
+        ``seat_errors_deg`` for any other."""
+        m = self.mounting if mounting is None else mounting
+        sign = SEAT_SIGNS.get(m.name)
+        if sign is not None:
+            return sign * self.face_error_deg + self.seat_errors_deg.get(m.name, 0.0)
+        return self.seat_errors_deg.get(m.name, 0.0)
+
+    def orientation(self) -> tuple[Mounting3D, float]:
+        """The present mounting and the angle (deg) the units are turned by about the tilt axis
+        from its 0: the true table angle plus the seat error."""
+        m = self.mounting
+        return m, self.table_angle_deg() + self.seat_error_deg(m)
 
     def attach_table(self, source: AngleSource) -> None:
         """Make ``source(t_s) -> deg`` the reported table angle."""

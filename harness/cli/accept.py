@@ -54,6 +54,11 @@ def register(sub: Any) -> None:
                         "the plan)")
     p.add_argument("--sim-time-scale", type=float, metavar="X",
                    help="X station seconds per wall-clock second (default: as fast as possible)")
+    p.add_argument("--sim-assembly", metavar="NAME|FILE",
+                   help="simulated units of a 3-D assembly: orthogonal-4, paper-optimum or a "
+                        "TOML file with an [assembly] table (default: the two-axis unit)")
+    p.add_argument("--sim-truth", metavar="FILE",
+                   help="write the simulated units' true parameters there as JSON")
     p.add_argument("--sim-plan", metavar="FILE",
                    help="plan file for the simulated station (written by harness plan "
                         "--write-plan; default: the paper's plan)")
@@ -124,7 +129,8 @@ def _pytest_args(args: argparse.Namespace) -> list[str]:
                         ("--sim-units", args.sim_units), ("--sim-seed", args.sim_seed),
                         ("--sim-stage", args.sim_stage),
                         ("--sim-time-scale", args.sim_time_scale),
-                        ("--sim-plan", args.sim_plan)):
+                        ("--sim-plan", args.sim_plan),
+                        ("--sim-assembly", args.sim_assembly), ("--sim-truth", args.sim_truth)):
         if value is not None:
             out += [flag, str(value)]
     if args.resume:

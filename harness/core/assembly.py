@@ -147,7 +147,7 @@ def _orthogonal_4() -> Assembly:
 
 
 def _paper_optimum() -> Assembly:
-    return Assembly("paper-optimum", tuple(axis_nominal(str(i + 1), i, angles_deg=pair)
+    return Assembly("paper-optimum", tuple(axis_nominal(f"S{i + 1}", i, angles_deg=pair)
                                            for i, pair in enumerate(PAPER_OPTIMUM_DEG)))
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harness.core.assembly import Assembly
 from harness.core.model import nominal_scale_mps2_per_code
 
 
@@ -46,6 +47,11 @@ class ProductSpec:
     #: the spec file's text, whose SHA-256 ``sha256`` is (journals and passports carry it, so a
     #: verifier recomputes the hash and the limits from it)
     text: str = ""
+    #: ``[assembly]``: largest RMS vector error (m/s²) over the held-out orientations after
+    #: compensation, and how many times smaller than before (nominal) it must be; None: no
+    #: vector check (a per-axis product)
+    vector_error_mps2: float | None = None
+    vector_error_factor: float = 10.0
 
     def convergence_limit(self, positions: int) -> int:
         """Largest acceptable ``converged_at`` for a run of ``positions`` measurements:
@@ -66,6 +72,9 @@ class ProductSpec:
             "convergence_min_positions": self.convergence_min_positions,
             "compensation_rms_mps2": self.compensation_rms_mps2,
             "compensation_factor": self.compensation_factor,
+            **({} if self.vector_error_mps2 is None else {
+                "vector_error_mps2": self.vector_error_mps2,
+                "vector_error_factor": self.vector_error_factor}),
             "sha256": self.sha256,
         }
 
@@ -87,6 +96,15 @@ class AxisConfig:
         return nominal_scale_mps2_per_code(vdd_v=self.vdd_v,
                                            sensitivity_v_per_g=self.sensitivity_v_per_g,
                                            data_rate_sps=self.data_rate_sps, pga=self.pga)
+
+
+@dataclass(frozen=True)
+class HoldoutConfig:
+    """Orientations measured after the plan's runs and kept out of the fit: the units in
+    ``mounting`` at each of ``angles_deg``; the passport's vector error is measured on them."""
+
+    mounting: str
+    angles_deg: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -150,6 +168,23 @@ class StationConfig:
     #: ``[i2c] simulated = true``: the ADS1100 driver reads simulated units on simulated buses
     #: (for bringing up a real stage before the plate is wired)
     simulated_i2c: bool = False
+    #: the units' 3-D assembly (axis directions in the unit's frame); None: the per-axis
+    #: in-plane passport of today's two-axis unit
+    assembly: Assembly | None = None
+    holdout: tuple[HoldoutConfig, ...] = ()
 
     def mounting_of_run(self, run: int) -> str:
+        if run >= self.runs:
+            return self.holdout[run - self.runs].mounting
         return self.mountings[run % len(self.mountings)]
+
+    @property
+    def total_runs(self) -> int:
+        """The plan's runs and then one per held-out block."""
+        return self.runs + len(self.holdout)
+
+    def angles_of_run(self, run: int) -> tuple[float, ...]:
+        """Table angles (deg) of run ``run`` (0-based; the held-out blocks follow the runs)."""
+        if run >= self.runs:
+            return self.holdout[run - self.runs].angles_deg
+        return self.plan.angles_deg

@@ -93,7 +93,13 @@ def start_record(station: Station, unit: str, lot: str, spec: ProductSpec, *, at
         "hashes": {"station_config": cfg.sha256, "product_spec": spec.sha256},
         "plan": {"kind": cfg.plan.kind, "angles_deg": list(cfg.plan.angles_deg),
                  "samples": cfg.plan.samples, "settle_s": cfg.plan.settle_s, "runs": cfg.runs,
-                 "mountings": list(cfg.mountings)},
+                 "mountings": list(cfg.mountings),
+                 **({"holdout": [{"mounting": h.mounting, "angles_deg": list(h.angles_deg)}
+                                 for h in cfg.holdout]} if cfg.holdout else {})},
+        **({} if cfg.assembly is None else {"assembly": {
+            "name": cfg.assembly.name,
+            "axes": [{"name": a.name, "channel": a.channel, "direction": list(a.direction)}
+                     for a in cfg.assembly.axes]}}),
         "axes": axes,
         "spec": {"text": spec.text, "sha256": spec.sha256, "source": spec.source},
         "utc_ms": int(time.time() * 1000),

@@ -9,12 +9,22 @@ Operator, a Clock); which drivers stand behind them is the registry's business.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.base import Channel, Clock, Identity, Operator, Positioner, Prompt, Samples
+from drivers.base import (
+    PROMPT_REMOUNT,
+    Channel,
+    Clock,
+    Identity,
+    Operator,
+    Positioner,
+    Prompt,
+    Samples,
+)
 from drivers.errors import DeviceError, OperatorAbort
 from harness.core.errors import HarnessError
 from harness.core.stationtime import REMOUNT_S, position_times_s
@@ -133,10 +143,11 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
     chans = [c for c in station.channels if c.unit in writers]
     if not chans:
         raise HarnessError("acquisition: no channels for the units to measure")
-    todo = [r for r in range(cfg.runs) if not all(r in done[u] for u in writers)]
+    todo = [r for r in range(cfg.total_runs) if not all(r in done[u] for u in writers)]
     t0 = station.clock.now()
-    remounts = _remount_flags([cfg.mounting_of_run(r) for r in todo], len(set(cfg.mountings)))
-    predicted = _position_predictions(cfg, len(todo), chans) if progress else None
+    distinct = len({cfg.mounting_of_run(r) for r in range(cfg.total_runs)})
+    remounts = _remount_flags([cfg.mounting_of_run(r) for r in todo], distinct)
+    predicted = _position_predictions(cfg, todo, chans) if progress else None
     status, message = "complete", ""
     retries_seen = station.retries()
     try:
@@ -149,10 +160,15 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
             for c in chans:
                 c.channel.configure(data_rate_sps=c.axis.data_rate_sps, pga=c.axis.pga,
                                     single_shot=plan.single_shot)
+            angles = cfg.angles_of_run(run)
             for w in writers.values():
-                w.append("run_start", run=run, mounting=mounting, t_s=station.clock.now())
+                if run >= cfg.runs:  # a held-out block: measured, kept out of the fit
+                    w.append("run_start", run=run, mounting=mounting, t_s=station.clock.now(),
+                             holdout=True)
+                else:
+                    w.append("run_start", run=run, mounting=mounting, t_s=station.clock.now())
             sync_plate(list(writers.values()))
-            for i, angle in enumerate(plan.angles_deg):
+            for i, angle in enumerate(angles):
                 t_pos = station.clock.now()
                 station.on_position(run, i)
                 station.positioner.move_to(angle, timeout_s=stage_timeout_s)
@@ -180,7 +196,7 @@ def run_acquisition(station: Station, writers: Mapping[str, JournalWriter], *,
                         sum(predicted[n_run][i + 1:]) + sum(map(sum, predicted[n_run + 1:]))
                         + REMOUNT_S * sum(remounts[n_run + 1:]))
                     progress(Progress(
-                        run + 1, cfg.runs, i + 1, len(plan.angles_deg), angle, mounting,
+                        run + 1, cfg.total_runs, i + 1, len(angles), angle, mounting,
                         len(writers), t_end - t0, t_end - t_pos,
                         None if predicted is None else predicted[n_run][i], left_s))
             for w in writers.values():
@@ -217,21 +233,33 @@ def _remount_flags(mountings: Sequence[str], distinct: int) -> list[bool]:
     return [distinct > 1 and (n == 0 or m != mountings[n - 1]) for n, m in enumerate(mountings)]
 
 
-def _position_predictions(cfg: StationConfig, runs: int, chans: Sequence[PlateChannel]
-                          ) -> list[list[float]] | None:
-    """Predicted station time of each position of the runs to acquire, from home (0°); None
-    without a ``[table]``. The slowest data rate paces a plate read in lockstep."""
-    if cfg.table is None or runs == 0:
+def _position_predictions(cfg: StationConfig, todo: Sequence[int],
+                          chans: Sequence[PlateChannel]) -> list[list[float]] | None:
+    """Predicted station time of each position of the runs ``todo`` to acquire, from home (0°)
+    and then each from where the one before ended; None without a ``[table]``. The slowest
+    data rate paces a plate read in lockstep."""
+    if cfg.table is None or not todo:
         return None
     rate = min(c.axis.data_rate_sps for c in chans)
-    return position_times_s(cfg.plan, runs=runs, data_rate_sps=rate, table=cfg.table,
-                            channels=len(chans))
+    fit_runs = sum(1 for r in todo if r < cfg.runs)
+    out: list[list[float]] = []
+    start = 0.0
+    if fit_runs:
+        out = position_times_s(cfg.plan, runs=fit_runs, data_rate_sps=rate, table=cfg.table,
+                               channels=len(chans))
+        start = cfg.plan.angles_deg[-1]
+    for run in (r for r in todo if r >= cfg.runs):
+        plan = dataclasses.replace(cfg.plan, angles_deg=cfg.angles_of_run(run))
+        out += position_times_s(plan, runs=1, data_rate_sps=rate, table=cfg.table,
+                                channels=len(chans), start_deg=start)
+        start = plan.angles_deg[-1]
+    return out
 
 
 def _remount(station: Station, mounting: str, run: int) -> None:
     if station.operator is None:
         raise HarnessError(f"run {run} needs mounting {mounting}, but the station has no operator")
-    prompt = Prompt(id="remount", params={"mounting": mounting, "run": run},
+    prompt = Prompt(id=PROMPT_REMOUNT, params={"mounting": mounting, "run": run},
                     text=f"Remount the units in mounting {mounting} for run {run + 1}, "
                          "then confirm (ok).", expect="confirm")
     answer = station.operator.ask(prompt).strip().lower()

@@ -15,7 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from harness.core.assembly import Assembly, named_assembly, parse_assembly
 from harness.core.configtypes import AxisConfig as AxisConfig
+from harness.core.configtypes import HoldoutConfig as HoldoutConfig
 from harness.core.configtypes import Limit as Limit
 from harness.core.configtypes import PlanConfig as PlanConfig
 from harness.core.configtypes import ProductSpec as ProductSpec
@@ -23,6 +25,7 @@ from harness.core.configtypes import SlotConfig as SlotConfig
 from harness.core.configtypes import StationConfig as StationConfig
 from harness.core.configtypes import TableConfig as TableConfig
 from harness.core.errors import InputError
+from harness.core.frames import MOUNTINGS_3D, identified_span
 from harness.core.model import (
     ADS1100_MIN_CODE,
     ADS1100_PGA,
@@ -103,9 +106,15 @@ def parse_product_spec(data: Mapping[str, Any], source: str, digest: str) -> Pro
     comp_rms = comp.number("rms_mps2", positive=True)
     factor = comp.number("factor", 10.0, lo=1.0)
     comp.done()
+    asm = top.table("assembly", {})
+    vector = asm.number("vector_error_mps2", positive=True) if asm.has("vector_error_mps2") \
+        else None
+    vector_factor = asm.number("factor", 10.0, lo=1.0)
+    asm.done()
     top.done()
     return ProductSpec(product, limits, guard, p_min, max_n, tol_u, comp_rms, factor, digest,
-                       source, dict(data), max_fraction, min_positions)
+                       source, dict(data), max_fraction, min_positions,
+                       vector_error_mps2=vector, vector_error_factor=vector_factor)
 
 
 def load_product_spec(path: Path) -> ProductSpec:
@@ -236,20 +245,33 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
     stage = dict(stage_t.data)
     stage_t.used.update(stage)
     runs = top.integer("runs", 4, lo=1, hi=100)
+    assembly = _assembly(top, base)
+    allowed = tuple(MOUNTINGS_3D) if assembly is not None else ("A", "B", "C", "D")
     raw_m = top.raw("mountings", ["A"])
     if (not isinstance(raw_m, list) or not raw_m
-            or not all(isinstance(m, str) and m in ("A", "B", "C", "D") for m in raw_m)):
-        raise top.fail("mountings", f"expected a list of mounting names A-D, got {raw_m!r}")
+            or not all(isinstance(m, str) and m in allowed for m in raw_m)):
+        raise top.fail("mountings", f"expected a list of mounting names "
+                       f"({', '.join(allowed)}), got {raw_m!r}")
     mountings = tuple(raw_m)
     if len(mountings) not in (1, runs):
         raise top.fail("mountings", f"expected 1 or {runs} (runs) entries, got {len(mountings)}")
     plan = _plan(top.table("plan", {}))
+    if assembly is not None:
+        span = identified_span(list(dict.fromkeys(mountings)), plan.angles_deg)
+        if not span.complete:
+            missing = ", ".join(f"({', '.join(f'{c:g}' for c in d)})" for d in span.unidentified)
+            raise top.fail("mountings", f"{' '.join(dict.fromkeys(mountings))} with this plan "
+                           f"never show gravity along {missing}: the assembly's directions "
+                           "are not identified (add a mounting that turns the cube, e.g. "
+                           "tilt-x)")
+    holdout = tuple(_holdout(h, assembly) for h in top.tables("holdout")) \
+        if top.has("holdout") else ()
     table: TableConfig | None = None
     if top.has("table"):
         tt = top.table("table")
         table = _table(tt)
-        outside = [a for a in plan.angles_deg if not table.min_deg - 1e-9 <= a
-                   <= table.max_deg + 1e-9]
+        outside = [a for a in (*plan.angles_deg, *(x for h in holdout for x in h.angles_deg))
+                   if not table.min_deg - 1e-9 <= a <= table.max_deg + 1e-9]
         if outside:
             raise tt.fail("max_deg" if outside[0] > table.max_deg else "min_deg",
                           f"the plan goes to {outside[0]:g}°, outside the table's travel "
@@ -269,6 +291,11 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
         names = [a.name for a in axes]
         if len(set(names)) != len(names):
             raise st.fail("axis", f"axis names repeat: {names}")
+        if assembly is not None:
+            by_channel = [a.name for a in sorted(assembly.axes, key=lambda a: a.channel)]
+            if names != by_channel:
+                raise st.fail("axis", f"expected the assembly {assembly.name!r}'s axes in "
+                              f"channel order ({', '.join(by_channel)}), got {', '.join(names)}")
         for a in axes:
             where = f"{st.where} axis {a.name}"
             if (bus, a.address) in seen:
@@ -294,7 +321,55 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
         plan=plan, runs=runs, mountings=mountings, table=table,
         product_spec=(base / spec).resolve(), reports_dir=(base / reports).resolve(),
         key_file=None if key is None else (base / key).resolve(), sha256=digest, source=source,
-        simulated_i2c=simulated_i2c)
+        simulated_i2c=simulated_i2c, assembly=assembly, holdout=holdout)
+
+
+def load_assembly(value: str, base: Path, what: str) -> Assembly | None:
+    """A built-in assembly's name or a TOML file (``.toml``, relative to ``base``) holding one
+    ``[assembly]`` table; "two-axis" (today's per-axis unit) gives None. ``what`` names the
+    option or key in every error."""
+    if value.endswith(".toml"):
+        path = (base / value).resolve()
+        data, _ = _load_toml(path, "assembly file")
+        if "assembly" not in data or len(data) != 1:
+            raise InputError(f"{what}: {path}: expected one [assembly] table and nothing else")
+        assembly = parse_assembly(data["assembly"], str(path), "assembly")
+    else:
+        try:
+            assembly = named_assembly(value)
+        except InputError as exc:
+            raise InputError(f"{what}: {exc}, or a .toml file") from None
+    return None if assembly.name == "two-axis" and not value.endswith(".toml") else assembly
+
+
+def _assembly(top: _Table, base: Path) -> Assembly | None:
+    """``assembly``: a built-in name, a TOML file with an ``[assembly]`` table (relative to the
+    station file), or the table itself; absent (or "two-axis"): today's per-axis unit."""
+    if not top.has("assembly"):
+        return None
+    raw = top.raw("assembly")
+    if isinstance(raw, dict):
+        return parse_assembly(raw, top.source, "assembly")
+    if isinstance(raw, str) and raw:
+        return load_assembly(raw, base, f"{top.source}: assembly")
+    raise top.fail("assembly", f"expected a built-in name, a .toml file or a table, "
+                   f"got {raw!r}")
+
+
+def _holdout(t: _Table, assembly: Assembly | None) -> HoldoutConfig:
+    if assembly is None:
+        raise t.fail("mounting", "held-out orientations need an assembly (the vector they "
+                     "check is the assembly's)")
+    mounting = t.string("mounting")
+    if mounting not in MOUNTINGS_3D:
+        raise t.fail("mounting", f"expected one of {', '.join(MOUNTINGS_3D)}, got {mounting!r}")
+    raw = t.raw("angles_deg")
+    if (not isinstance(raw, list) or not raw or len(raw) > 1000
+            or not all(isinstance(a, int | float) and not isinstance(a, bool)
+                       and math.isfinite(a) and -360.0 <= a <= 720.0 for a in raw)):
+        raise t.fail("angles_deg", f"expected a list of 1–1000 angles in degrees, got {raw!r}")
+    t.done()
+    return HoldoutConfig(mounting, tuple(float(a) for a in raw))
 
 
 def load_station(path: Path) -> StationConfig:

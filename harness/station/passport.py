@@ -13,6 +13,7 @@ import numpy as np
 from harness import __version__
 from harness.core.analysis import AxisAnalysis, FitOptions, RunData, analyze_axis
 from harness.core.errors import HarnessError
+from harness.station.assembly_passport import assembly_outcome, journal_assembly
 from harness.station.config import ProductSpec, spec_from_text
 from harness.station.decision import (
     Check,
@@ -56,6 +57,8 @@ def axis_data(journal: Journal) -> dict[str, AxisData]:
             attempts[current].append(rec)
         elif rec["type"] == "run_end":
             completed.add(int(rec["run"]))
+    # held-out blocks (runs after the plan's) are the assembly's, never an axis's fit data
+    completed = {r for r in completed if r < int(start["plan"]["runs"])}
     mountings = start["plan"]["mountings"]
     out: dict[str, AxisData] = {}
     for name, ax in axes.items():
@@ -115,7 +118,12 @@ def verdict_from_checks(doc: Mapping[str, Any]) -> str | None:
     failed = [f"{name}:{c.get('name')}" for name, ax in axes.items()
               for c in (ax.get("checks") or [])
               if isinstance(c, dict) and c.get("verdict") != "pass"]
-    unfitted = [name for name, ax in axes.items() if "compensation" not in ax]
+    block = doc.get("assembly")
+    if isinstance(block, dict):
+        failed += [f"assembly:{c.get('name')}" for c in (block.get("checks") or [])
+                   if not isinstance(c, dict) or c.get("verdict") != "pass"]
+    unfitted = [name for name, ax in axes.items()
+                if "compensation" not in ax and "fit3d" not in ax]
     if verdict == "PASS" and failed:
         return f"verdict PASS contradicts failed check {failed[0]}"
     if verdict == "PASS" and unfitted:
@@ -155,7 +163,13 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
     all_checks: list[Check] = []
     error: str | None = None
     complete = journal.end is not None and journal.end["status"] == "complete"
-    for name, ax in start["axes"].items():
+    assembly = journal_assembly(journal)
+    block: dict[str, Any] | None = None
+    if assembly is not None:
+        outcome = assembly_outcome(journal, assembly, spec, g, complete)
+        axes_out, all_checks, error, block = (outcome.axes, outcome.checks, outcome.error,
+                                              outcome.block)
+    for name, ax in ({} if assembly is not None else start["axes"]).items():
         d = data[name]
         checks = completeness_checks(name, d.completeness, int(start["plan"]["runs"]))
         entry: dict[str, Any] = {"k0_mps2_per_code": ax["k0_mps2_per_code"]}
@@ -193,6 +207,7 @@ def build_passport(journal: Journal, *, journal_sha256: str, finished_utc_ms: in
         "verdict": verdict,
         "verdict_reason": reason,
         "axes": axes_out,
+        **({} if block is None else {"assembly": block}),
         "station": {
             "id": start["station"]["id"],
             "g_mps2": g,

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from harness.core.assembly import Assembly
 from harness.core.errors import InputError
 from harness.station.config import (
     STAGE_DRIVERS,
@@ -27,6 +28,7 @@ from harness.station.config import (
     ProductSpec,
     StationConfig,
     check_name,
+    load_assembly,
     load_plan_file,
     load_product_spec,
     load_station,
@@ -37,12 +39,14 @@ from harness.station.keys import Signer, load_signer
 _T = TypeVar("_T")
 #: The simulated station's product spec, package data of ``harness`` (beside this package).
 SIM_SPEC = Path(__file__).resolve().parent.parent / "data" / "sim_product_spec.toml"
+#: The product spec of the simulated station's 3-D assemblies (``--sim-assembly``).
+SIM_ASSEMBLY_SPEC = SIM_SPEC.with_name("sim_assembly_spec.toml")
 SIM_STAGE = "zaber-ascii"
 SIM_UNITS = 2
 SIM_MAX_UNITS = 32
 #: Options that only the simulated station takes (destination names).
 SIM_ONLY = ("sim_units", "sim_seed", "sim_stage", "sim_faulty_unit", "sim_fault",
-            "sim_time_scale", "sim_plan")
+            "sim_time_scale", "sim_plan", "sim_assembly", "sim_truth")
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,8 @@ class AcceptRequest:
     sim_faults: tuple[str, ...]
     sim_time_scale: float | None
     sim_plan: str | None
+    sim_assembly: str | None = None
+    sim_truth: str | None = None
 
     @classmethod
     def read(cls, get: Callable[[str], Any]) -> AcceptRequest:
@@ -76,7 +82,8 @@ class AcceptRequest:
             sim_units=get("sim_units"), sim_seed=get("sim_seed"), sim_stage=get("sim_stage"),
             sim_faulty_units=tuple(get("sim_faulty_unit") or ()),
             sim_faults=tuple(get("sim_fault") or ()), sim_time_scale=get("sim_time_scale"),
-            sim_plan=get("sim_plan"))
+            sim_plan=get("sim_plan"), sim_assembly=get("sim_assembly"),
+            sim_truth=get("sim_truth"))
 
     def given(self, name: str) -> bool:
         value = getattr(self, {"sim_faulty_unit": "sim_faulty_units",
@@ -107,6 +114,10 @@ class Acceptance:
     #: the real station's signing key (None on the simulated station, which signs with the key
     #: of its reports root, made on first use); never shown
     signer: Signer | None = field(repr=False)
+    #: ``--sim-assembly``'s 3-D assembly (None: the two-axis unit) and the simulated station's
+    #: mountings, run by run
+    sim_assembly: Assembly | None = None
+    sim_mountings: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -243,6 +254,7 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
     faulty: tuple[int, ...] = ()
     mountings: tuple[str, ...] = ("A",)
     stage = req.sim_stage or SIM_STAGE
+    sim_assembly: Assembly | None = None
     if req.sim:
         from drivers.registry import sim_plan, sim_runs
 
@@ -255,7 +267,15 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
         else:
             plan, plan_name = parse_plan(sim_plan(), "simulated station"), "the simulated plan"
         runs_given = sim_runs()
-        spec = load_product_spec(SIM_SPEC)
+        sim_assembly = None if req.sim_assembly is None else load_assembly(
+            req.sim_assembly, cwd, "--sim-assembly")
+        spec = load_product_spec(SIM_SPEC if sim_assembly is None else SIM_ASSEMBLY_SPEC)
+        if sim_assembly is not None:
+            from drivers.registry import sim_mountings_3d
+
+            default = sim_mountings_3d()
+            runs_sim = req.runs if req.runs is not None else runs_given
+            mountings = tuple(default[r % len(default)] for r in range(runs_sim))
         reports = Path(req.reports_dir) if req.reports_dir else cwd / "reports"
         signer = None
     else:
@@ -286,7 +306,9 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
     if reports.is_dir() or req.resume:  # a missing folder is the reports-folder check's
         _lot(req, reports, units)
     return Acceptance(req, units, runs, positions, reports, spec, station, plan_file, stage,
-                      req.sim_seed or 0, faulty, signer)
+                      req.sim_seed or 0, faulty, signer,
+                      sim_assembly=sim_assembly if req.sim else None,
+                      sim_mountings=mountings if req.sim and sim_assembly is not None else None)
 
 
 def _named(option: str, read: Callable[[], _T]) -> _T:
