@@ -1,7 +1,8 @@
 """The harness command line: one sub-command module per job (``accept`` with ``verify``,
 ``replay`` and ``report``; ``fit``, ``layout``, ``plan``, ``scan``, ``simulate``, ``check``,
-``station``) and :func:`main` here, errors as one line, exit codes per docs/design.md (0
-success/all PASS, 1 a FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage).
+``station``, ``keys``; ``compensate`` and ``export``, the firmware side of a 3-D passport) and
+:func:`main` here, errors as one line, exit codes per docs/design.md (0 success/all PASS, 1 a
+FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage).
 
 May import anything of ``harness`` and ``drivers``, never ``fixtures`` or ``suites``: ``harness
 accept`` runs pytest with the plugin named as ``-p fixtures.plugin`` and finds the suites'
@@ -31,12 +32,25 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from harness.cli import accept, check, fit, keys, layout, plan, scan, simulate, station
+    from harness.cli import (
+        accept,
+        check,
+        compensate,
+        export,
+        fit,
+        keys,
+        layout,
+        plan,
+        scan,
+        simulate,
+        station,
+    )
 
     parser = _Parser(prog="harness", description=_DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (accept, fit, layout, plan, scan, simulate, check, station, keys):
+    for module in (accept, fit, layout, plan, scan, simulate, check, station, keys, compensate,
+                   export):
         module.register(sub)
     return parser
 
