@@ -73,7 +73,9 @@ def load_compensation(path: Path, *, allow_failed: bool) -> PassportCompensation
     pc = read_compensation(doc, str(path))
     if pc.verdict != "PASS" and not allow_failed:
         reason = doc.get("verdict_reason")
-        why = f" ({reason})" if isinstance(reason, str) and reason else ""
+        # the reason is the passport's free text: one line, and short, in a one-line message
+        short = " ".join(reason.split())[:120] if isinstance(reason, str) else ""
+        why = f" ({short})" if short else ""
         raise PassportRefused(f"{path}: verdict {pc.verdict}{why}: the coefficients of a unit "
                               "that did not pass are not used (--allow-failed uses them anyway)")
     return pc
@@ -104,10 +106,6 @@ def read_codes(path: Path, axes: Sequence[str]) -> CodesTable:
     if "\x00" in text:
         raise InputError(f"{path}: contains a NUL byte, expected CSV text")
     return parse_codes(text, axes, str(path))
-
-
-# ---------------------------------------------------------------------------------------------
-# Output (pure)
 
 
 def run(args: argparse.Namespace) -> int:
