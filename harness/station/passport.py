@@ -264,6 +264,8 @@ def _axis_entry(a: AxisAnalysis, opts: FitOptions) -> dict[str, Any]:
         "convergence": d["convergence"],
         "design": d["design"],
         "misalignment_measures": a.fits[0].misalignment_measures,
+        # the joint fit of a reversal plan: table zero, face and sensor as far as identified
+        **({"reversal": d["reversal"]} if "reversal" in d else {}),
         "compensation": {
             "model": "a = g·sin(asin((k·N − bias)/g) − misalignment)",
             "bias_mps2": pooled["bias_mps2"],

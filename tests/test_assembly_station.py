@@ -1,0 +1,190 @@
+"""The assembly passport end to end: simulated 3-D assemblies through the real drivers, remount
+prompts, the passport's compensation against the simulated truth, reversal plans that separate
+table zero, face and sensor, and the plans that cannot identify what they would report."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.operators import ScriptedOperator
+from drivers.registry import build_sim_station
+from harness.cli import main
+from harness.core.compensation import compensation
+from harness.core.errors import InputError
+from harness.core.frames import uniform_directions
+from harness.station.build import build_station
+from harness.station.canonical import canonical_bytes, sha256_hex
+from harness.station.config import load_product_spec, parse_station
+from harness.station.preflight import SIM_SPEC
+from harness.station.accept import run_plate
+from harness.station.schema import validate_passport
+from tests.assembly_station import run_assembly_plate, truth_codes, z_scores
+from tests.journal_helpers import new_signer
+
+pytestmark = pytest.mark.xdist_group("assembly_station")
+
+
+@pytest.mark.parametrize(("assembly", "stage"), [("orthogonal-4", "zaber-ascii"),
+                                                 ("paper-optimum", "manual")])
+def test_assemblies_pass_through_harness_accept_with_remount_prompts(
+        assembly: str, stage: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    truth_file = tmp_path / "truth.json"
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    code = main(["accept", "--sim", "--sim-assembly", assembly, "--sim-stage", stage,
+                 "--sim-truth", str(truth_file), "--reports-dir", str(reports), "--lot", "L"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    truth = json.loads(truth_file.read_text())
+    for unit in ("SIM-0001", "SIM-0002"):
+        doc = json.loads((reports / "L" / f"{unit}.passport.json").read_text())
+        assert validate_passport(doc) is None
+        assert doc["verdict"] == "PASS"
+        block = doc["assembly"]
+        assert block["name"] == assembly and block["mountings"] == ["A", "tilt-x"]
+        assert set(truth[unit]) == set(block["axes_order"])
+        for name in block["axes_order"]:
+            a, t = block["axes"][name], truth[unit][name]
+            assert abs(a["bias_mps2"] - t["bias_mps2"]) <= 5 * a["bias_mps2_u"]
+            angle = math.degrees(math.acos(min(1.0, float(np.dot(a["direction"],
+                                                                 t["direction"])))))
+            assert angle <= 5 * a["direction_u_deg"]
+        assert block["holdout"]["rms_after_mps2"] * 10 <= block["holdout"]["rms_before_mps2"]
+    journal = (reports / "L" / "SIM-0001.journal.jsonl").read_text().splitlines()
+    starts = [json.loads(line) for line in journal if '"run_start"' in line]
+    assert [s["mounting"] for s in starts] == ["A", "tilt-x", "A", "tilt-x", "tilt-y", "B"]
+    assert [bool(s.get("holdout")) for s in starts] == [False] * 4 + [True] * 2
+    assert main(["verify", str(reports / "L")]) == 0
+
+
+def test_remounts_are_asked_of_the_operator_and_a_refusal_stops_the_lot(tmp_path: Path) -> None:
+    sim = build_sim_station(n_units=1, seed=2, use_pty=False,
+                            assembly=__import__("harness.core.assembly",
+                                                fromlist=["x"]).named_assembly("orthogonal-4"))
+    table = sim.station_table(product_spec=str(SIM_SPEC.with_name("sim_assembly_spec.toml")),
+                              reports_dir=str(tmp_path), runs=2)
+    cfg = parse_station(table, "simulated station", sha256_hex(canonical_bytes(table)),
+                        tmp_path)
+    # the scripted person confirms the first remount and then refuses: the world only turns
+    # when the person does, and the refusal ends the lot INCOMPLETE
+    from drivers.sim.station import WorldFollowingOperator
+
+    scripted = ScriptedOperator({"remount mounting=A run=0": "ok",
+                                 "remount mounting=tilt-x run=1": "no"})
+    station = build_station(cfg, ["SIM-0001"], operator=WorldFollowingOperator(scripted,
+                                                                               sim.world),
+                            sim=sim)
+    try:
+        outcomes = run_plate(station, load_product_spec(cfg.product_spec), ["SIM-0001"], "R",
+                             tmp_path, signer=new_signer(simulated=True))
+    finally:
+        station.close()
+    assert outcomes[0].passport["verdict"] == "INCOMPLETE"
+    assert "remount to tilt-x not confirmed" in outcomes[0].passport["verdict_reason"]
+    assert sim.world.mounting.name == "tilt-x"
+
+
+@pytest.fixture(scope="module")
+def plate(tmp_path_factory: pytest.TempPathFactory) -> object:
+    return run_assembly_plate(tmp_path_factory.mktemp("plate"), n_units=8, seed=11)
+
+
+def test_reported_uncertainties_cover_the_truth(plate: object) -> None:
+    # 8 assemblies × 4 axes × (bias, scale error, two direction tilts): 128 numbers; the
+    # benchmark (benchmarks/bench_assembly.py) runs 200 assemblies for the 95 % ± 2 % figure
+    z = np.array(z_scores(plate))  # type: ignore[arg-type]
+    assert z.size == 128
+    inside = float(np.mean(np.abs(z) <= 2.0))
+    assert 0.88 <= inside <= 0.995, inside
+    assert 0.75 <= float(np.std(z)) <= 1.3
+    assert abs(float(np.mean(z))) <= 3.0 / math.sqrt(z.size) * 1.5
+
+
+def test_the_passports_compensation_beats_the_nominal_and_matches_its_prediction(
+        plate: object) -> None:
+    realized2, predicted2 = [], []
+    for unit, outcome in zip(plate.sim.units, plate.outcomes, strict=True):  # type: ignore[attr-defined]
+        block = outcome.passport["assembly"]
+        order = block["axes_order"]
+        k0 = {n: block["axes"][n]["k0_mps2_per_code"] for n in order}
+        f = uniform_directions(100, seed=5) * block["g_mps2"]
+        codes = truth_codes(unit.axes, order, k0, f)
+        m = np.array(block["compensation"]["matrix"])
+        o = np.array(block["compensation"]["offset_mps2"])
+        after = np.sqrt(np.mean(np.sum((codes @ m.T + o - f) ** 2, axis=1)))
+        nominal = np.array([block["axes"][n]["nominal_direction"] for n in order]) / \
+            np.array([k0[n] for n in order])[:, None]
+        mn = np.linalg.pinv(nominal)
+        before = np.sqrt(np.mean(np.sum((codes @ mn.T - f) ** 2, axis=1)))
+        assert after * 10 <= before, (unit.serial, after, before)
+        realized2.append(after**2)
+        predicted2.append(block["vector_error"]["predicted_rms_mps2"] ** 2)
+    ratio = math.sqrt(np.mean(realized2) / np.mean(predicted2))
+    assert 0.75 <= ratio <= 1.25, ratio
+
+
+def test_the_block_rebuilds_its_own_compensation(plate: object) -> None:
+    block = plate.outcomes[0].passport["assembly"]  # type: ignore[attr-defined]
+    order = block["axes_order"]
+    axes = [block["axes"][n] for n in order]
+    comp = compensation([a["w_code_per_mps2"] for a in axes], [a["c_code"] for a in axes],
+                        [a["noise_code_std"] for a in axes], axes=order,
+                        parameter_covariances=[a["parameter_covariance"] for a in axes])
+    np.testing.assert_allclose(comp.matrix_mps2_per_code, block["compensation"]["matrix"],
+                               rtol=1e-12)
+
+
+def test_a_reversal_plan_separates_table_zero_face_and_sensor(tmp_path: Path) -> None:
+    e0, e1, e2 = 0.30, -0.20, 0.45  # table zero, cube face, the X axis's own misalignment
+
+    def setup(sim: object) -> None:
+        world = sim.world  # type: ignore[attr-defined]
+        world.table_error_deg = e0
+        world.face_error_deg = e1
+        import dataclasses
+
+        for rig in sim.rigs:  # type: ignore[attr-defined]
+            sensor = rig.channel("X").sensor
+            sensor.errors = dataclasses.replace(sensor.errors, misalignment_deg=e2,
+                                                cross_axis=0.0)
+
+    sim = build_sim_station(n_units=2, seed=4, use_pty=False)
+    setup(sim)
+    table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(tmp_path), runs=4,
+                              mountings=["A", "B", "C", "D"])
+    cfg = parse_station(table, "simulated station", sha256_hex(canonical_bytes(table)),
+                        tmp_path)
+    station = build_station(cfg, ["SIM-0001", "SIM-0002"], operator=sim.operator, sim=sim)
+    try:
+        outcomes = run_plate(station, load_product_spec(cfg.product_spec),
+                             ["SIM-0001", "SIM-0002"], "REV", tmp_path,
+                             signer=new_signer(simulated=True))
+    finally:
+        station.close()
+    for outcome in outcomes:
+        reversal = outcome.passport["axes"]["X"]["reversal"]
+        parts = {c["label"]: c for c in reversal["components"]}
+        for name, want in (("table_zero", e0), ("face", e1), ("sensor", e2)):
+            got = parts[name]
+            assert abs(got["value_deg"] - want) <= 3 * got["u_deg"], (name, got, want)
+            assert got["u_deg"] < 0.01
+
+
+def test_a_plan_that_cannot_identify_a_direction_is_refused_in_one_line(tmp_path: Path) -> None:
+    sim = build_sim_station(n_units=1, seed=1, use_pty=False,
+                            assembly=__import__("harness.core.assembly",
+                                                fromlist=["x"]).named_assembly("orthogonal-4"))
+    try:
+        table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(tmp_path),
+                                  runs=4, mountings=["A", "B", "A", "B"])
+        with pytest.raises(InputError) as exc:
+            parse_station(table, "simulated station", "0" * 64, tmp_path)
+    finally:
+        sim.close()
+    text = str(exc.value)
+    assert "\n" not in text and "mountings" in text and "(0, 0, 1)" in text
