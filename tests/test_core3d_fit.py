@@ -10,7 +10,7 @@ import pytest
 from harness.core import fit3d as F3
 from harness.core.assembly import named_assembly
 from harness.core.errors import DesignError, IdentifiabilityError, InputError
-from harness.core.frames import plan_up_vectors
+from harness.core.frames import Mounting3D, plan_up_vectors
 from harness.core.layout import axis_vector
 
 G = 9.80665
@@ -242,3 +242,174 @@ def test_per_axis_values_must_match_the_axes() -> None:
         F3.fit_axes_3d(["a", "b"], f, np.zeros((f.shape[0], 2)), k0_mps2_per_code=[K0])
     with pytest.raises(InputError, match=r"codes: expected shape \(n, 2\)"):
         F3.fit_axes_3d(["a", "b"], f, np.zeros(f.shape[0]), k0_mps2_per_code=K0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The second-order term K2: N = (s·f + K2·(s·f)² + b)/k
+
+K2_5 = 0.005 / G  # 0.005/g, in (m/s²)⁻¹: 5 mg at 1 g
+# upside-down twins of A and tilt-x (built here, not among the built-ins): with them every
+# direction is driven to −g somewhere on a 0…90° table
+A_DOWN = Mounting3D("A-down", tilt="+z", up="-y")
+TILT_X_DOWN = Mounting3D("tilt-x-down", tilt="+x", up="-z")
+PAPER_SWEEP = np.arange(0.0, 91.0, 1.0)
+
+
+def plan_f3(mountings: tuple[Mounting3D | str, ...], angles: np.ndarray = SWEEP) -> np.ndarray:
+    return G * plan_up_vectors((m, angles) for m in mountings)
+
+
+@pytest.mark.parametrize("k2", [K2_5, -0.003 / G, 0.0])
+@pytest.mark.parametrize("direction", [TILTED, np.array([0.0, 1.0, 0.0]),
+                                       axis_vector(-130.0, 86.0)])
+def test_k2_noise_free_truth_is_recovered(k2: float, direction: np.ndarray) -> None:
+    f = plan_f3(("A", "tilt-x", A_DOWN, TILT_X_DOWN))
+    w, c, k = truth(direction)
+    r = F3.fit_axis_3d(f, F3.predict_codes_3d(w, c, f, k2), k0_mps2_per_code=K0, k2=True,
+                       axis="P")
+    assert r.k2_per_mps2 is not None and r.k2_per_mps2_u is not None
+    assert abs(r.k2_per_mps2 - k2) <= 1e-9 * K2_5
+    assert abs(r.k_mps2_per_code / k - 1.0) < 1e-9
+    assert abs(r.bias_mps2 - 0.2) < 1e-9
+    assert r.angle_to_deg(direction) < 1e-9
+    assert r.dof == f.shape[0] - 5 and r.covariance_k2 is not None
+    assert r.covariance_k2.shape == (5, 5)
+    np.testing.assert_array_equal(r.covariance, r.covariance_k2[:4, :4])
+    d = r.to_dict()
+    assert d["k2_per_mps2"] == r.k2_per_mps2 and d["covariance_k2"]["names"][-1] == "k2"
+
+
+def test_k2_model_codes() -> None:
+    # N = (s·f + K2·(s·f)² + b)/k, written out
+    f = plan_f3(("A", "tilt-x"))
+    w, c, k = truth(TILTED)
+    a = f @ TILTED
+    np.testing.assert_allclose(F3.predict_codes_3d(w, c, f, K2_5),
+                               (a + K2_5 * a**2 + 0.2) / k, rtol=1e-13)
+
+
+def test_without_k2_nothing_is_reported() -> None:
+    f = plan_f3(("A", "tilt-x"))
+    w, c, _ = truth(TILTED)
+    r = F3.fit_axis_3d(f, F3.predict_codes_3d(w, c, f), k0_mps2_per_code=K0)
+    assert r.k2_per_mps2 is None and r.k2_per_mps2_u is None and r.covariance_k2 is None
+    d = r.to_dict()
+    assert d["k2_per_mps2"] is None and d["k2_per_mps2_u"] is None
+
+
+@pytest.fixture(scope="module")
+def k2_monte_carlo() -> dict[str, np.ndarray]:
+    """300 seeded noisy datasets of the tilted axis (it reaches −0.4 g in B) with K2 = 0.005/g,
+    fitted with and without K2."""
+    f = plan_f3(("A", "B", "tilt-x"))
+    w, c, _ = truth(TILTED)
+    clean = F3.predict_codes_3d(w, c, f, K2_5)
+    # two tilts of the direction, perpendicular to the true one
+    t1 = np.cross(TILTED, [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(TILTED, t1)
+    rng = np.random.default_rng(20250101)
+    out: dict[str, list[float]] = {}
+    for _ in range(300):
+        codes = clean + NOISE * rng.standard_normal(clean.size)
+        for tag, with_k2 in (("lin", False), ("k2", True)):
+            r = F3.fit_axis_3d(f, codes, k0_mps2_per_code=K0, k2=with_k2, axis="T")
+            for key, err, u in (
+                    ("scale", r.scale_error_ppm - 2e4, r.u.scale_error_ppm),
+                    ("bias", r.bias_mps2 - 0.2, r.u.bias_mps2),
+                    ("tilt1", math.degrees(float(r.direction @ t1)), r.u.direction_deg),
+                    ("tilt2", math.degrees(float(r.direction @ t2)), r.u.direction_deg),
+                    ("k2", (r.k2_per_mps2 or 0.0) - K2_5, r.k2_per_mps2_u or 0.0)):
+                out.setdefault(f"{tag}_{key}", []).append(err)
+                out.setdefault(f"{tag}_{key}_u", []).append(u)
+    return {key: np.array(v) for key, v in out.items()}
+
+
+def test_k2_in_the_data_biases_the_linear_fit_and_not_the_k2_fit(
+        k2_monte_carlo: dict[str, np.ndarray]) -> None:
+    mc = k2_monte_carlo
+    # without K2: the scale error and the direction are off by many of their own u
+    for key, at_least in (("scale", 20.0), ("tilt1", 10.0)):
+        bias_in_u = abs(float(np.mean(mc[f"lin_{key}"]))) / float(np.mean(mc[f"lin_{key}_u"]))
+        assert bias_in_u > at_least, (key, bias_in_u)
+    # with K2: unbiased (mean error within 3 standard errors of zero, so well within 3 u) and
+    # the reported u matches the scatter
+    for key in ("scale", "bias", "tilt1", "tilt2", "k2"):
+        e, u = mc[f"k2_{key}"], mc[f"k2_{key}_u"]
+        sd = float(np.std(e, ddof=1))
+        assert abs(float(np.mean(e))) < 3.0 * sd / math.sqrt(e.size), key
+        assert abs(float(np.mean(e))) < 3.0 * float(np.mean(u)), key
+        if key not in ("tilt1", "tilt2"):  # u.direction_deg is the two tilts in quadrature
+            assert 0.85 <= math.sqrt(float(np.mean(u**2))) / sd <= 1.15, key
+
+
+def test_k2_is_refused_when_the_axis_never_points_down() -> None:
+    # A + tilt-x on 0…90°: every direction with nonnegative components sees s·f ≥ 0
+    f = plan_f3(("A", "tilt-x"))
+    w, c, _ = truth(TILTED)
+    with pytest.raises(IdentifiabilityError) as exc:
+        F3.fit_axis_3d(f, F3.predict_codes_3d(w, c, f, K2_5), k0_mps2_per_code=K0, k2=True,
+                       axis="Oz")
+    text = str(exc.value)
+    assert "\n" not in text and text.startswith("axis Oz: K2 is not identified")
+    assert "−0.2 g" in text
+    # B points x down, but not y: an axis along Oy is still refused, one along Ox is not
+    f = plan_f3(("A", "B", "tilt-x"))
+    for direction, refused in (((0.0, 1.0, 0.0), True), ((1.0, 0.0, 0.0), False)):
+        w, c, _ = truth(np.array(direction))
+        codes = F3.predict_codes_3d(w, c, f, K2_5)
+        if refused:
+            with pytest.raises(IdentifiabilityError, match="axis Oy: K2 is not identified"):
+                F3.fit_axis_3d(f, codes, k0_mps2_per_code=K0, k2=True, axis="Oy")
+        else:
+            r = F3.fit_axis_3d(f, codes, k0_mps2_per_code=K0, k2=True, axis="Ox")
+            assert r.k2_per_mps2 == pytest.approx(K2_5, rel=1e-9)
+    # the threshold itself: the lowest s·f just above −0.2 g is refused, just below accepted
+    w, c, _ = truth(np.array([1.0, 0.0, 0.0]))
+    for lowest_deg, refused in ((11.0, True), (12.0, False)):  # sin 11.5° = 0.2
+        f = np.vstack([plan_f3(("A", "tilt-x")),
+                       plan_f3(("B",), np.array([0.0, 5.0, lowest_deg]))])
+        codes = F3.predict_codes_3d(w, c, f, K2_5)
+        if refused:
+            with pytest.raises(IdentifiabilityError):
+                F3.fit_axis_3d(f, codes, k0_mps2_per_code=K0, k2=True)
+        else:
+            r = F3.fit_axis_3d(f, codes, k0_mps2_per_code=K0, k2=True)
+            assert r.k2_per_mps2 == pytest.approx(K2_5, rel=1e-6)
+
+
+# Robustness finding 1 re-measured for the 3-D fit (docs/robustness.md, "Finding 1 in 3-D"):
+# what K2 = 0.001/g does to the linear 3-D fit of each axis on the two mountings the
+# mounting planner picks (A + tilt-x, 0…90° in 1° steps), noise-free:
+# (bias in mg, scale error in ppm, direction error in deg, residual RMS in mg)
+K2_SENSITIVITY_3D = {
+    ("orthogonal-4", "Ox"): (0.250, -715.5, 0.0183, 0.063),
+    ("orthogonal-4", "Oy"): (0.500, -581.4, 0.0471, 0.034),
+    ("orthogonal-4", "Oz"): (0.250, -715.5, 0.0183, 0.063),
+    ("paper-optimum", "1"): (0.136, -664.5, 0.0167, 0.038),
+    ("paper-optimum", "2"): (0.207, -573.3, 0.0225, 0.030),
+    ("paper-optimum", "3"): (0.365, -656.0, 0.0387, 0.038),
+    ("paper-optimum", "4"): (0.374, 269.9, 0.0228, 0.021),
+}
+
+
+@pytest.mark.parametrize(("key", "expected"), list(K2_SENSITIVITY_3D.items()))
+def test_robustness_finding_1_in_3d(key: tuple[str, str], expected: tuple[float, ...]
+                                    ) -> None:
+    axis = named_assembly(key[0]).axis(key[1])
+    w, c = F3.linear_parameters(axis.vector, K0, 0.0)
+    f = plan_f3(("A", "tilt-x"), PAPER_SWEEP)
+    r = F3.fit_axis_3d(f, F3.predict_codes_3d(w, c, f, 0.001 / G), k0_mps2_per_code=K0)
+    mg = 1e-3 * G
+    got = (r.bias_mps2 / mg, r.scale_error_ppm, r.angle_to_deg(axis.vector),
+           r.residual_rms_mps2 / mg)
+    assert got == pytest.approx(expected, abs=0.0015, rel=0.002), got
+    # the K2 fit on a plan that points every axis down (the upside-down twins) is exact, and
+    # on that symmetric plan the linear fit's scale and direction are not moved at all:
+    # (s·f)² is even where s·f is odd, so K2 goes into the bias alone
+    f4 = plan_f3(("A", "tilt-x", A_DOWN, TILT_X_DOWN), PAPER_SWEEP)
+    codes = F3.predict_codes_3d(w, c, f4, 0.001 / G)
+    lin = F3.fit_axis_3d(f4, codes, k0_mps2_per_code=K0)
+    assert abs(lin.scale_error_ppm) < 1e-6 and lin.angle_to_deg(axis.vector) < 1e-9
+    full = F3.fit_axis_3d(f4, codes, k0_mps2_per_code=K0, k2=True)
+    assert abs(full.bias_mps2) < 1e-9 and full.k2_per_mps2 == pytest.approx(0.001 / G, rel=1e-9)

@@ -27,6 +27,22 @@ Derived uncertainties propagate the 4×4 covariance through the Jacobian at the 
 ∂k/∂w = −w/|w|³, ∂b/∂w = −c·w/|w|³, ∂b/∂c = 1/|w|, ∂s/∂w = (I − s·sᵀ)/|w|. The direction's
 uncertainty is an angle: the RMS angle between the estimated and the true direction,
 √trace(Cov s) (radians, reported in degrees), the quadrature sum of the two tilts of s.
+
+Second-order nonlinearity (``k2=True``). The model becomes
+
+    N = (s·f + K2·(s·f)² + b)/k = w·f + c + K2·(w·f)²/|w|,   K2 in (m/s²)⁻¹,
+
+no longer linear in (w, c, K2). It is solved exactly by Gauss–Newton on the full model, started
+from the linear solution with K2 = 0 (each step the same column-scaled SVD solve of the
+whitened Jacobian), and its covariance is that of the five parameters (w, c, K2) from the full
+Jacobian at the solution; the 4×4 (w, c) block is the marginal ``covariance``, so k, s and b
+carry K2's correlation with them. K2 is identifiable only when the axis is driven to negative
+accelerations: over an arc where s·f stays ≥ 0 (the paper's 0…90° in A, or any mounting whose
+up vectors keep a positive component along the axis) (s·f)² is nearly a combination of the
+linear model's columns, so K2 trades off against the scale, the bias and the direction and its
+estimate is noise with a huge variance; once s·f reaches −0.2·g, (s·f)² is even where s·f is
+odd. :func:`fit_axis_3d` therefore refuses ``k2=True`` unless min(s·f) ≤ −0.2·g over the rows
+(:data:`K2_MIN_NEGATIVE_G`; s from the linear solution, g the rows' median |f|).
 """
 
 from __future__ import annotations
@@ -48,8 +64,17 @@ CovarianceKind = Literal["residual", "absolute"]
 COVARIANCE_KINDS: tuple[str, ...] = ("residual", "absolute")
 #: Parameter order of every 4-vector and 4×4 covariance here.
 NAMES: tuple[str, str, str, str] = ("w_x", "w_y", "w_z", "c")
+#: Parameter order of the 5-vector and 5×5 covariance of the model with K2.
+NAMES_K2: tuple[str, str, str, str, str] = (*NAMES, "k2")
 #: Relative singular value below which the 4-column design counts as rank-deficient.
 _RANK_RTOL = 1.0e-10
+#: K2 is fitted only if the axis sees s·f ≤ −K2_MIN_NEGATIVE_G·g somewhere (module docstring).
+K2_MIN_NEGATIVE_G = 0.2
+#: Gauss–Newton of the K2 model: at most this many steps; it has converged when no step moves
+#: a parameter by more than ``_GN_STEP_TOL`` of its standard deviation at one code of noise
+#: (far below any real uncertainty, and above the rounding of a converged solution).
+_GN_MAX_STEPS = 50
+_GN_STEP_TOL = 1.0e-8
 
 
 @dataclass(frozen=True)
@@ -78,7 +103,8 @@ class Fit3DResult:
     ``crb_covariance``/``crb`` for the design at noise ``crb_noise_code_std`` (None: the rows'
     own ``code_std``); residuals in codes and their RMS in codes and m/s²; ``rank`` is that of
     the rows' gravity directions (always 3 in a result) and ``condition_number`` that of the
-    column-scaled, whitened design.
+    column-scaled, whitened design (with K2: of its Jacobian at the solution). With K2 fitted,
+    ``covariance`` and ``crb_covariance`` are the (w, c) blocks of the 5×5 matrices.
     """
 
     axis: str
@@ -103,6 +129,12 @@ class Fit3DResult:
     dof: int
     rank: int
     condition_number: float
+    #: K2 in (m/s²)⁻¹ and its standard uncertainty and Cramér–Rao bound (None: not fitted), and
+    #: the 5×5 covariance of (w, c, K2) (order :data:`NAMES_K2`, same kind as ``covariance``)
+    k2_per_mps2: float | None = None
+    k2_per_mps2_u: float | None = None
+    k2_crb_per_mps2: float | None = None
+    covariance_k2: FloatArray | None = None
 
     @property
     def direction_error_deg(self) -> float:
@@ -126,6 +158,11 @@ class Fit3DResult:
             "residual_rms_code": self.residual_rms_code,
             "residual_rms_mps2": self.residual_rms_mps2, "n": self.n, "dof": self.dof,
             "rank": self.rank, "condition_number": self.condition_number,
+            "k2_per_mps2": self.k2_per_mps2, "k2_per_mps2_u": self.k2_per_mps2_u,
+            "k2_crb_per_mps2": self.k2_crb_per_mps2,
+            "covariance_k2": None if self.covariance_k2 is None else {
+                "names": list(NAMES_K2), "kind": self.covariance_kind,
+                "matrix": [[float(v) for v in row] for row in self.covariance_k2]},
         }
 
 
@@ -143,10 +180,30 @@ def linear_parameters(direction: npt.ArrayLike, k_mps2_per_code: float,
     return np.asarray(s / k_mps2_per_code, dtype=np.float64), float(bias_mps2 / k_mps2_per_code)
 
 
-def predict_codes_3d(w: npt.ArrayLike, c: float, f_mps2: npt.ArrayLike) -> FloatArray:
-    """Noise-free codes N = w·f + c at the specific forces f (n, 3) in m/s²."""
-    return np.asarray(np.asarray(f_mps2, dtype=np.float64) @ np.asarray(w, dtype=np.float64)
-                      + c, dtype=np.float64)
+def predict_codes_3d(w: npt.ArrayLike, c: float, f_mps2: npt.ArrayLike,
+                     k2_per_mps2: float = 0.0) -> FloatArray:
+    """Noise-free codes N = w·f + c + K2·(w·f)²/|w| at the specific forces f (n, 3) in m/s²,
+    i.e. (s·f + K2·(s·f)² + b)/k with K2 in (m/s²)⁻¹ (0: the linear model)."""
+    wv = np.asarray(w, dtype=np.float64)
+    p = np.asarray(f_mps2, dtype=np.float64) @ wv
+    if k2_per_mps2:
+        p = p + k2_per_mps2 * p**2 / float(np.linalg.norm(wv))
+    return np.asarray(p + c, dtype=np.float64)
+
+
+def derived_uncertainty(w: npt.ArrayLike, c: float, covariance: npt.ArrayLike,
+                        k0_mps2_per_code: float) -> tuple[Uncertainty3D, FloatArray]:
+    """The uncertainties of k, the scale error, b and the direction from a 4×4 covariance of
+    (w, c) (order :data:`NAMES`; w in codes per m/s², c in codes), and the 3×3 covariance of
+    the unit direction (rank 2: its two tilts), by the first-order propagation of the
+    module's docstring."""
+    wv = np.asarray(w, dtype=np.float64).ravel()
+    if wv.size != 3 or not np.all(np.isfinite(wv)) or not np.linalg.norm(wv) > 0:
+        raise InputError(f"w: expected 3 finite numbers, not all zero, got {w!r}")
+    cov = np.asarray(covariance, dtype=np.float64)
+    if cov.shape != (4, 4) or not np.all(np.isfinite(cov)):
+        raise InputError(f"covariance: expected a finite 4×4 matrix, got shape {cov.shape}")
+    return _propagate(wv, float(c), cov, _required_positive("k0", k0_mps2_per_code))
 
 
 def angle_between_deg(a: npt.ArrayLike, b: npt.ArrayLike) -> float:
@@ -225,9 +282,12 @@ def _svd_solve(xw: FloatArray, yw: FloatArray, axis: str
     """β, (XwᵀXw)⁻¹ and the condition number, from the SVD of the column-scaled design."""
     scale = np.max(np.abs(xw), axis=0)
     if np.any(scale == 0):
-        raise DesignError(f"axis {axis}: design column {NAMES[int(np.argmin(scale))]} is "
+        raise DesignError(f"axis {axis}: design column {NAMES_K2[int(np.argmin(scale))]} is "
                           "identically zero")
     u, sv, vt = np.linalg.svd(xw / scale, full_matrices=False)
+    if not sv[-1] > _RANK_RTOL * sv[0] and xw.shape[1] == 5:
+        raise DesignError(f"axis {axis}: the design cannot separate K2 from the linear terms "
+                          "(rank < 5): add angles that point the axis down")
     if not sv[-1] > _RANK_RTOL * sv[0]:
         # the directions span space, yet a combination of w and c is constant over the rows
         # (e.g. every up vector on one small circle): the bias is confounded with w
@@ -270,19 +330,24 @@ def fit_axis_3d(
     noise_code_std: float | None = None,
     covariance: str = "residual",
     axis: str = "axis",
+    k2: bool = False,
 ) -> Fit3DResult:
     """Fit (w, c) of one axis to rows (f_j in m/s², N_j in codes) of any mountings.
 
     ``code_std`` (codes, scalar or per row) weights the rows; ``noise_code_std`` (codes) is the
     white noise the Cramér–Rao bound is computed for (and the absolute covariance's, when no
-    ``code_std`` is given). Raises IdentifiabilityError when the rows' gravity directions span
-    less than 3-D (see the module's docstring), DesignError when the bias is confounded, and
-    InputError when the fitted k is outside :data:`harness.core.fit.SCALE_RATIO_RANGE` × k0.
+    ``code_std`` is given). ``k2=True`` fits the second-order term K2 as well (the module's
+    docstring). Raises IdentifiabilityError when the rows' gravity directions span less than
+    3-D, or, with ``k2``, when the axis never sees −0.2·g (see the module's docstring),
+    DesignError when the bias is confounded, and InputError when the fitted k is outside
+    :data:`harness.core.fit.SCALE_RATIO_RANGE` × k0.
     """
     k0 = _required_positive("k0", k0_mps2_per_code)
     if covariance not in COVARIANCE_KINDS:
         raise InputError(f"covariance {covariance!r}: expected one of "
                          f"{', '.join(COVARIANCE_KINDS)}")
+    if not isinstance(k2, bool):
+        raise InputError(f"k2 {k2!r}: expected True or False")
     noise = _positive("noise_code_std", noise_code_std)
     f, y, std = _rows(f_mps2, code, code_std, axis)
     if covariance == "absolute" and std is None and noise is None:
@@ -292,20 +357,30 @@ def fit_axis_3d(
     x = np.column_stack([f, np.ones(f.shape[0])])
     sw = np.ones(y.size) if std is None else 1.0 / std
     beta, inv, cond = _svd_solve(x * sw[:, None], y * sw, axis)
-    resid = y - x @ beta
-    dof = y.size - 4
+    design = x
+    if k2:
+        _check_k2_reach(f, beta[:3], axis)
+        beta, design, inv, cond = _gauss_newton_k2(f, y, sw, beta, axis)
+    n_par = beta.size
+    resid = y - _model(f, beta)
+    dof = y.size - n_par
+    if dof < 1:
+        raise InputError(f"axis {axis}: need at least {n_par + 1} rows for {n_par} unknowns and "
+                         f"a residual, got {y.size}")
     s2 = float(np.sum((resid * sw) ** 2)) / dof
     if noise is not None:
         # the stated white noise on every row: the unweighted design's information
-        inv_plain = inv if std is None else _svd_solve(x, y, axis)[1]
-        crb_cov = noise**2 * inv_plain
+        inv_plain = inv if std is None else _svd_solve(design, y, axis)[1]
+        crb_full = noise**2 * inv_plain
     elif std is not None:
-        crb_cov = inv  # the rows were whitened by their own standard deviations
+        crb_full = inv  # the rows were whitened by their own standard deviations
     else:
-        crb_cov = s2 * inv  # no stated noise: the residuals' level
+        crb_full = s2 * inv  # no stated noise: the residuals' level
     # absolute: the whitened rows have unit variance, or every row has σ = noise
-    absolute = inv if std is not None else crb_cov
-    cov = s2 * inv if covariance == "residual" else absolute
+    absolute = inv if std is not None else crb_full
+    cov_full = s2 * inv if covariance == "residual" else absolute
+    cov = cov_full[:4, :4]
+    crb_cov = crb_full[:4, :4]
     w = beta[:3].copy()
     c = float(beta[3])
     r = float(np.linalg.norm(w))
@@ -325,7 +400,58 @@ def fit_axis_3d(
             None if std is not None else math.sqrt(s2)),
         residuals_code=resid, residual_rms_code=rms_code, residual_rms_mps2=k * rms_code,
         n=int(y.size), dof=dof, rank=rank, condition_number=cond,
+        k2_per_mps2=float(beta[4]) if k2 else None,
+        k2_per_mps2_u=math.sqrt(max(float(cov_full[4, 4]), 0.0)) if k2 else None,
+        k2_crb_per_mps2=math.sqrt(max(float(crb_full[4, 4]), 0.0)) if k2 else None,
+        covariance_k2=np.asarray(cov_full, dtype=np.float64) if k2 else None,
     )
+
+
+def _model(f: FloatArray, beta: FloatArray) -> FloatArray:
+    """Codes of the linear (4 parameters) or K2 (5) model at the rows f."""
+    return predict_codes_3d(beta[:3], float(beta[3]), f,
+                            float(beta[4]) if beta.size == 5 else 0.0)
+
+
+def _check_k2_reach(f: FloatArray, w: FloatArray, axis: str) -> None:
+    """IdentifiabilityError unless the axis (direction of the linear solution) sees
+    s·f ≤ −K2_MIN_NEGATIVE_G·g on some row (g: the rows' median |f|, gravity at rest)."""
+    g = float(np.median(np.linalg.norm(f, axis=1)))
+    lowest = float(np.min(f @ (w / np.linalg.norm(w))))
+    if lowest > -K2_MIN_NEGATIVE_G * g:
+        raise IdentifiabilityError(
+            f"axis {axis}: K2 is not identified: the rows reach s·f = {lowest / g:+.3f} g at the "
+            f"lowest, and without accelerations down to −{K2_MIN_NEGATIVE_G:g} g (s·f)² is "
+            "nearly a combination of the linear terms, so K2 trades off against scale, bias and "
+            "direction; add a mounting or angles that point the axis down")
+
+
+def _k2_jacobian(f: FloatArray, beta: FloatArray) -> FloatArray:
+    """∂N/∂(w, c, K2) of N = w·f + c + K2·(w·f)²/|w| at β (n × 5)."""
+    w, k2 = beta[:3], float(beta[4])
+    r = float(np.linalg.norm(w))
+    p = f @ w
+    dw = f + k2 * (2.0 * p[:, None] * f / r - (p**2)[:, None] * w[None, :] / r**3)
+    return np.column_stack([dw, np.ones(f.shape[0]), p**2 / r])
+
+
+def _gauss_newton_k2(f: FloatArray, y: FloatArray, sw: FloatArray, beta_lin: FloatArray,
+                     axis: str) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """Gauss–Newton of the K2 model from the linear solution: (β, Jacobian at β,
+    (JwᵀJw)⁻¹ of the whitened Jacobian, its condition number)."""
+    beta = np.append(beta_lin, 0.0)
+    for _ in range(_GN_MAX_STEPS):
+        jac = _k2_jacobian(f, beta)
+        step, inv, _ = _svd_solve(jac * sw[:, None], (y - _model(f, beta)) * sw, axis)
+        beta = beta + step
+        if np.all(np.abs(step) <= _GN_STEP_TOL * np.sqrt(np.diag(inv))):
+            break
+    else:
+        raise DesignError(f"axis {axis}: the fit with K2 did not converge in {_GN_MAX_STEPS} "
+                          "Gauss–Newton steps")
+    jac = _k2_jacobian(f, beta)
+    _, inv, cond = _svd_solve(jac * sw[:, None], np.zeros(y.size), axis)
+    return beta, jac, inv, cond
 
 
 def fit_axes_3d(
@@ -337,6 +463,7 @@ def fit_axes_3d(
     code_std: npt.ArrayLike | None = None,
     noise_code_std: float | Sequence[float] | None = None,
     covariance: str = "residual",
+    k2: bool = False,
 ) -> tuple[Fit3DResult, ...]:
     """:func:`fit_axis_3d` for every column of ``codes`` (n × m, codes) over the same rows f;
     k0, ``code_std`` (n × m or per row) and ``noise_code_std`` may be per axis."""
@@ -352,7 +479,7 @@ def fit_axes_3d(
     return tuple(
         fit_axis_3d(f_mps2, y[:, i], k0_mps2_per_code=k0s[i],
                     code_std=None if std is None else std[:, i], noise_code_std=noises[i],
-                    covariance=covariance, axis=names[i])
+                    covariance=covariance, axis=names[i], k2=k2)
         for i in range(m))
 
 
