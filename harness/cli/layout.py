@@ -4,6 +4,13 @@
 another layout, as a loss in percent); ``optimize`` searches for the best layout; ``list`` prints
 the named layouts. Errors come from ``--errors`` (m/s²) or from unit passports. A value that
 starts with a minus sign must be attached with ``=``, e.g. ``--axes=-24,86;...``.
+
+``evaluate --passport FILE`` takes the layout and the errors from a 3-D passport's ``assembly``
+block instead: the measured directions, and per axis the error left after compensation
+(:func:`harness.core.layout.measured_axis_error_mps2`); it prints the paper's vector-error
+figure, checks it against the block's ``vector_error.paper_figure_mps2`` (exit 1 when they
+differ) and suggests the layout that would lower it for axes of the measured quality. It reads
+the passport without verifying its signature (``harness verify`` does that).
 """
 
 from __future__ import annotations
@@ -12,11 +19,15 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from harness.core.errors import InputError
 from harness.core.layout import (
     CRITERIA,
+    DEFAULT_CRITERION,
     ESTIMATORS,
     FAMILIES,
     NAMED_LAYOUTS,
@@ -25,13 +36,16 @@ from harness.core.layout import (
     Layout,
     LayoutEvaluation,
     OptimizeResult,
+    assembly_vector_error,
     axis_errors,
     compare,
     evaluate,
     load_passport_errors,
+    measured_axis_error_mps2,
     named_layout,
     optimize,
 )
+from harness.station.seal import SealState, read_passport_file
 
 
 def register(sub: Any) -> None:
@@ -44,9 +58,21 @@ def register(sub: Any) -> None:
 
     ev = lsub.add_parser("evaluate", help="errors of one layout under every criterion",
                          description="Errors of one layout under the signed, rms and worst "
-                                     "criteria, with the condition number.")
-    _add_error_options(ev)
-    lay = ev.add_mutually_exclusive_group(required=True)
+                                     "criteria, with the condition number. With --passport, the "
+                                     "layout and errors of a measured 3-D assembly.")
+    _add_error_options(ev, required=False)
+    ev.add_argument("--passport", metavar="FILE",
+                    help="take the measured directions and per-axis errors from a passport's "
+                         "assembly block (instead of --errors/--from-passport and the layout), "
+                         "print the paper's vector-error figure, check it against the block's "
+                         "and suggest a better layout; the passport's signature is NOT verified "
+                         "(use harness verify)")
+    ev.add_argument("--suggest-criterion", default="rms",
+                    help="with --passport: the criterion the suggested layout is optimised for "
+                         f"(one of {', '.join(CRITERIA)}; default rms: the measured errors are "
+                         "uncertainties of unknown sign, which the signed criterion would let "
+                         "cancel)")
+    lay = ev.add_mutually_exclusive_group()
     lay.add_argument("--axes", metavar="A1,T1;A2,T2;...",
                      help="axes as (alpha, theta) pairs in degrees")
     lay.add_argument("--vectors", metavar="X1,Y1,Z1;...", help="axes as direction vectors")
@@ -57,7 +83,7 @@ def register(sub: Any) -> None:
     ag.add_argument("--against-axes", metavar="A1,T1;...",
                     help="also report the loss against this layout, (alpha, theta) in degrees")
     _add_common(ev)
-    ev.set_defaults(func=run_evaluate)
+    ev.set_defaults(func=run_evaluate, parser=ev)
 
     op = lsub.add_parser("optimize", help="search the layout with the smallest error",
                          description="Multi-start global search over the 2m angles (or the cube "
@@ -82,8 +108,8 @@ def register(sub: Any) -> None:
     ls.set_defaults(func=run_list)
 
 
-def _add_error_options(p: argparse.ArgumentParser) -> None:
-    src = p.add_mutually_exclusive_group(required=True)
+def _add_error_options(p: argparse.ArgumentParser, required: bool = True) -> None:
+    src = p.add_mutually_exclusive_group(required=required)
     src.add_argument("--errors", metavar="E1,E2,...",
                      help="per-axis errors δa, m/s², in axis order (signs count for 'signed')")
     src.add_argument("--from-passport", action="append", metavar="FILE",
@@ -95,8 +121,8 @@ def _add_error_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--criterion", default="signed", help=f"one of {', '.join(CRITERIA)} "
-                   "(default signed, the paper's)")
+    p.add_argument("--criterion", default=DEFAULT_CRITERION,
+                   help=f"one of {', '.join(CRITERIA)} (default {DEFAULT_CRITERION}, the paper's)")
     p.add_argument("--estimator", default="ols", help=f"one of {', '.join(ESTIMATORS)} "
                    "(default ols, the paper's A⁺)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -173,6 +199,22 @@ def _int(text: str, option: str, minimum: int) -> int:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    parser: argparse.ArgumentParser = args.parser
+    if args.passport is not None:
+        given = [o for o, v in (("--errors", args.errors), ("--from-passport", args.from_passport),
+                                ("--std", args.std), ("--axes", args.axes),
+                                ("--vectors", args.vectors), ("--named", args.named),
+                                ("--against", args.against),
+                                ("--against-axes", args.against_axes)) if v is not None]
+        if given:
+            parser.error(f"argument --passport: not allowed with {given[0]} (the passport gives "
+                         "the layout and the errors)")
+        return run_evaluate_passport(args)
+    # the groups are optional only for --passport: otherwise argparse's own usage errors
+    if args.errors is None and args.from_passport is None:
+        parser.error("one of the arguments --errors --from-passport --passport is required")
+    if args.axes is None and args.vectors is None and args.named is None:
+        parser.error("one of the arguments --axes --vectors --named is required")
     errs = _errors(args)
     layout = _layout(args)
     ev = evaluate(layout, errs, args.criterion, args.estimator)
@@ -193,6 +235,175 @@ def run_evaluate(args: argparse.Namespace) -> int:
         lines += _against_lines(against)
     print("\n".join(lines))
     return 0
+
+
+@dataclass(frozen=True)
+class _MeasuredAxis:
+    """One axis of a passport's assembly block: its measured direction (cube frame) and the
+    uncertainties (m/s², ppm, degrees) that make up its error after compensation (m/s²)."""
+
+    name: str
+    direction: tuple[float, float, float]
+    bias_u_mps2: float
+    scale_error_u_ppm: float
+    direction_u_deg: float
+    error_mps2: float
+
+
+@dataclass(frozen=True)
+class _MeasuredAssembly:
+    name: str
+    g_mps2: float
+    axes: tuple[_MeasuredAxis, ...]
+    paper_figure_mps2: float | None
+    seal: str
+
+
+def _field(where: str, block: Mapping[str, Any], key: str) -> Any:
+    if key not in block:
+        raise InputError(f"{where}.{key}: missing")
+    return block[key]
+
+
+def _num(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value):
+        raise InputError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _read_measured_assembly(path: Path) -> _MeasuredAssembly:
+    """The measured axes of a passport's ``assembly`` block; the seal is read, not verified."""
+    check, doc = read_passport_file(path)
+    seal = f"{check.state.value}: {check.message}"
+    if doc is None:
+        if check.state is not SealState.UNREADABLE or check.message != "no seal":
+            raise InputError(f"passport {path}: {check.message}")
+        # an unsealed passport (a draft, a test's): still readable for this figure
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise InputError(f"passport {path}: cannot read ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"passport {path}: expected a JSON object")
+    block = doc.get("assembly")
+    if block is None:
+        raise InputError(f"passport {path}: no 'assembly' block (only passports of 3-D "
+                         "assemblies carry one)")
+    where = f"passport {path}: assembly"
+    if not isinstance(block, dict):
+        raise InputError(f"{where}: expected an object")
+    order = _field(where, block, "axes_order")
+    axes = _field(where, block, "axes")
+    if not isinstance(order, list) or not order or not all(isinstance(a, str) for a in order):
+        raise InputError(f"{where}.axes_order: expected a list of axis names")
+    if not isinstance(axes, dict):
+        raise InputError(f"{where}.axes: expected an object per axis")
+    g = _num(f"{where}.g_mps2", _field(where, block, "g_mps2"))
+    if not g > 0:
+        raise InputError(f"{where}.g_mps2: expected a positive local gravity, got {g!r}")
+    measured = []
+    for name in order:
+        axis = _field(f"{where}.axes", axes, name)
+        at = f"{where}.axes.{name}"
+        if not isinstance(axis, dict):
+            raise InputError(f"{at}: expected an object")
+        d = _field(at, axis, "direction")
+        if not isinstance(d, list) or len(d) != 3:
+            raise InputError(f"{at}.direction: expected 3 numbers, got {d!r}")
+        vec = tuple(_num(f"{at}.direction", c) for c in d)
+        us = [_num(f"{at}.{k}", _field(at, axis, k))
+              for k in ("bias_mps2_u", "scale_error_ppm_u", "direction_u_deg")]
+        for k, u in zip(("bias_mps2_u", "scale_error_ppm_u", "direction_u_deg"), us, strict=True):
+            if u < 0:
+                raise InputError(f"{at}.{k}: expected an uncertainty ≥ 0, got {u!r}")
+        measured.append(_MeasuredAxis(name, (vec[0], vec[1], vec[2]), us[0], us[1], us[2],
+                                      measured_axis_error_mps2(us[0], us[1], us[2], g)))
+    figure: float | None = None
+    ve = block.get("vector_error")
+    if isinstance(ve, dict) and ve.get("paper_figure_mps2") is not None:
+        figure = _num(f"{where}.vector_error.paper_figure_mps2", ve["paper_figure_mps2"])
+    name = block.get("name")
+    return _MeasuredAssembly(name if isinstance(name, str) else "?", g, tuple(measured),
+                             figure, seal)
+
+
+def run_evaluate_passport(args: argparse.Namespace) -> int:
+    if args.suggest_criterion not in CRITERIA:
+        raise InputError(f"--suggest-criterion {args.suggest_criterion!r}: expected one of "
+                         f"{', '.join(CRITERIA)}")
+    path = Path(args.passport)
+    asm = _read_measured_assembly(path)
+    directions = [a.direction for a in asm.axes]
+    errors = [a.error_mps2 for a in asm.axes]
+    layout = Layout.from_vectors(directions, name=f"measured {asm.name}")
+    errs = axis_errors(errors, labels=[a.name for a in asm.axes], source="passport")
+    ev = evaluate(layout, errs, args.criterion, args.estimator)
+    # the passport's figure is defined as the paper's (default criterion, OLS): recomputed by
+    # the very function the station calls, which is evaluate's number for the same inputs
+    comparable = args.criterion == DEFAULT_CRITERION and args.estimator == "ols"
+    figure = assembly_vector_error(directions, errors) if comparable else ev.error_mps2
+    matches: bool | None = None
+    if comparable and asm.paper_figure_mps2 is not None:
+        matches = math.isclose(figure, asm.paper_figure_mps2, rel_tol=1e-9, abs_tol=1e-15)
+    # a layout for axes of the measured quality: every axis with the mean measured error
+    mean = sum(errors) / len(errors)
+    quality = axis_errors([mean] * len(errors), source="mean of the measured axis errors")
+    opt = optimize(quality, args.suggest_criterion, estimator=args.estimator, seed=0)
+    suggested_fig = evaluate(opt.layout, quality, args.criterion, args.estimator).error_mps2
+    measured_q = evaluate(Layout.from_vectors(directions, name="measured"), quality,
+                          args.suggest_criterion, args.estimator).error_mps2
+    suggestion = {
+        "criterion": args.suggest_criterion, "axis_error_mps2": mean,
+        "layout": opt.layout.to_dict(), "condition_number": opt.evaluation.condition_number,
+        "error_mps2": opt.fun, "measured_layout_error_mps2": measured_q,
+        "figure_mps2": suggested_fig, "warnings": list(opt.warnings)}
+    out = {"command": "evaluate", "source": "passport", "passport": str(path),
+           "seal": asm.seal, "signature_verified": False, "assembly": asm.name,
+           "g_mps2": asm.g_mps2, "criterion": ev.criterion, "estimator": ev.estimator,
+           "figure_mps2": figure, "passport_figure_mps2": asm.paper_figure_mps2,
+           "matches_passport": matches,
+           "axes": [{"name": a.name, "direction": list(a.direction),
+                     "bias_u_mps2": a.bias_u_mps2, "scale_error_u_ppm": a.scale_error_u_ppm,
+                     "direction_u_deg": a.direction_u_deg, "axis_error_mps2": a.error_mps2}
+                    for a in asm.axes],
+           "evaluation": ev.to_dict(), "suggestion": suggestion}
+    code = 1 if matches is False else 0
+    if args.json:
+        _print_json(out)
+        return code
+    lines = [f"passport {path}: assembly {asm.name}, {len(asm.axes)} axes, g {asm.g_mps2:g} "
+             f"m/s²; seal {asm.seal} (signature not verified: harness verify does that)",
+             f"{'axis':<8} {'x':>9} {'y':>9} {'z':>9} {'bias_u_mps2':>12} {'scale_u_ppm':>12} "
+             f"{'dir_u_deg':>10} {'error_mps2':>11}"]
+    for a in asm.axes:
+        x, y, z = a.direction
+        lines.append(f"{a.name:<8} {x:>9.6f} {y:>9.6f} {z:>9.6f} {a.bias_u_mps2:>12.3g} "
+                     f"{a.scale_error_u_ppm:>12.3g} {a.direction_u_deg:>10.3g} "
+                     f"{a.error_mps2:>11.4g}")
+    lines.append("error per axis = √(bias_u² + (g·scale_u)² + (g·dir_u)²), at 1 g after "
+                 "compensation")
+    lines.append(f"vector error ({ev.criterion}, {ev.estimator}) = {figure:.6g} m/s², "
+                 f"condition number {ev.condition_number:.4f}")
+    if not comparable:
+        lines.append(f"passport figure: not compared (it is the {DEFAULT_CRITERION}/ols one)")
+    elif asm.paper_figure_mps2 is None:
+        lines.append("passport figure: none in the assembly block")
+    else:
+        lines.append(f"passport figure vector_error.paper_figure_mps2 = "
+                     f"{asm.paper_figure_mps2:.6g} m/s²: "
+                     f"{'matches' if matches else 'DIFFERS from the recomputed figure'}")
+    lines.append(f"suggested layout for axes of the measured quality ({mean:.4g} m/s² each, the "
+                 f"mean), optimised for {args.suggest_criterion}: {opt.layout.name}, condition "
+                 f"number {opt.evaluation.condition_number:.4f}")
+    lines.append("  (alpha, theta) deg: " + "; ".join(f"({a:.4g}, {t:.4g})"
+                                                     for a, t in opt.layout.angles_deg))
+    lines.append(f"  {args.suggest_criterion}: {opt.fun:.6g} m/s² (the measured layout with "
+                 f"those errors: {measured_q:.6g}); {ev.criterion} figure {suggested_fig:.6g} "
+                 "m/s²")
+    lines += [f"  warning: {w}" for w in opt.warnings]
+    print("\n".join(lines))
+    return code
 
 
 def run_optimize(args: argparse.Namespace) -> int:

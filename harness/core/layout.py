@@ -579,6 +579,61 @@ def compare(evaluation: LayoutEvaluation, reference: LayoutEvaluation) -> Compar
 
 
 # ---------------------------------------------------------------------------------------------
+# The paper's figure from measured axes
+# ---------------------------------------------------------------------------------------------
+
+#: The criterion of :func:`evaluate` (and ``harness layout evaluate``) when none is given.
+DEFAULT_CRITERION: Criterion = "signed"
+
+
+def measured_axis_error_mps2(bias_u_mps2: float, scale_error_u_ppm: float,
+                             direction_u_deg: float, g_mps2: float) -> float:
+    """The error (m/s²) an axis compensated with its measured parameters still has at 1 g:
+    √(u_b² + (g·u_k/k)² + (g·u_θ)²) with the bias u in m/s², the scale-error u in ppm of k0 and
+    the direction u (RMS angle) in degrees, turned into radians.
+
+    Why this sum: compensation removes the measured bias, scale and direction, so what is left
+    of each is its estimation error. The bias error adds u_b whatever the orientation; a
+    scale error δk/k makes a reading of a (up to g at rest) wrong by a·δk/k, g·u_k/k at 1 g;
+    a direction error δθ (the RMS angle, both tilts in quadrature) makes s·f wrong by up to
+    g·δθ, the projection of the force onto the tilt. The three come from independent terms of
+    the fit's covariance to first order and enter in quadrature — a standard uncertainty at
+    full scale (1 g), the per-axis "error" the paper's vector criterion takes.
+    """
+    values = {"bias_u_mps2": bias_u_mps2, "scale_error_u_ppm": scale_error_u_ppm,
+              "direction_u_deg": direction_u_deg}
+    for name, v in values.items():
+        x = _finite(v, name)
+        if x < 0.0:
+            raise InputError(f"{name}: expected an uncertainty ≥ 0, got {v!r}")
+    g = _finite(g_mps2, "g_mps2")
+    if not g > 0.0:
+        raise InputError(f"g_mps2: expected a positive local gravity in m/s², got {g_mps2!r}")
+    return math.sqrt(float(bias_u_mps2) ** 2 + (g * float(scale_error_u_ppm) * 1e-6) ** 2
+                     + (g * math.radians(float(direction_u_deg))) ** 2)
+
+
+def assembly_vector_error(directions: npt.ArrayLike, axis_error_mps2: npt.ArrayLike,
+                          criterion: str = DEFAULT_CRITERION) -> float:
+    """The vector error (m/s²) of axes along ``directions`` (n×3, any lengths: each is
+    normalised) with per-axis errors ``axis_error_mps2`` (n, m/s²) under ``criterion`` with
+    the paper's OLS estimate: the number ``harness layout evaluate --vectors … --errors …``
+    reports for them (:func:`evaluate`'s ``error_mps2``)."""
+    try:
+        d = np.asarray(directions, dtype=np.float64)
+        e = np.asarray(axis_error_mps2, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("directions and axis errors: expected numbers") from None
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise InputError(f"directions: expected shape (n, 3), got {d.shape}")
+    if e.shape != (d.shape[0],):
+        raise InputError(f"axis_error_mps2: expected {d.shape[0]} errors (one per direction), "
+                         f"got shape {e.shape}")
+    layout = Layout.from_vectors(d, name="measured")
+    return evaluate(layout, [float(x) for x in e], criterion, "ols").error_mps2
+
+
+# ---------------------------------------------------------------------------------------------
 # Optimisation
 # ---------------------------------------------------------------------------------------------
 
