@@ -123,7 +123,7 @@ def test_evaluate_passport_reproduces_the_passports_figure(
     out = json.loads(capsys.readouterr().out)
     assert out["figure_mps2"] == block["vector_error"]["paper_figure_mps2"]
     assert out["matches_passport"] is True and out["signature_verified"] is False
-    assert out["seal"].startswith("altered: not signed" if sealed else "unreadable: no seal")
+    assert out["seal"].startswith("altered: not signed" if sealed else "none: an unsealed")
     assert [a["name"] for a in out["axes"]] == ["Ox", "Oy", "Oz", "Ox2"]
     ox = block["axes"]["Ox"]
     assert out["axes"][0]["axis_error_mps2"] == L.measured_axis_error_mps2(

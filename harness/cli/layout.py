@@ -276,6 +276,8 @@ def _read_measured_assembly(path: Path) -> _MeasuredAssembly:
     """The measured axes of a passport's ``assembly`` block; the seal is read, not verified."""
     check, doc = read_passport_file(path)
     seal = f"{check.state.value}: {check.message}"
+    if check.state is SealState.UNREADABLE and check.message == "no seal":
+        seal = "none: an unsealed passport"
     if doc is None:
         if check.state is not SealState.UNREADABLE or check.message != "no seal":
             raise InputError(f"passport {path}: {check.message}")
@@ -398,9 +400,11 @@ def run_evaluate_passport(args: argparse.Namespace) -> int:
                  f"number {opt.evaluation.condition_number:.4f}")
     lines.append("  (alpha, theta) deg: " + "; ".join(f"({a:.4g}, {t:.4g})"
                                                      for a, t in opt.layout.angles_deg))
+    cancel = suggested_fig <= 1e-9 * mean and ev.criterion == "signed"
     lines.append(f"  {args.suggest_criterion}: {opt.fun:.6g} m/s² (the measured layout with "
-                 f"those errors: {measured_q:.6g}); {ev.criterion} figure {suggested_fig:.6g} "
-                 "m/s²")
+                 f"those errors: {measured_q:.6g}); {ev.criterion} figure "
+                 + ("0 (equal errors of one sign cancel in this layout)" if cancel
+                    else f"{suggested_fig:.6g} m/s²"))
     lines += [f"  warning: {w}" for w in opt.warnings]
     print("\n".join(lines))
     return code
