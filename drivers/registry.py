@@ -244,11 +244,14 @@ def sim_truth(sim: SimStation) -> dict[str, Any]:
     return truth(sim.units)
 
 
-def sim_mountings_3d() -> tuple[str, ...]:
-    """The simulated station's default mountings for a 3-D assembly (repeated to the runs)."""
-    from drivers.sim.station import SIM_MOUNTINGS_3D
+def sim_mountings_3d(assembly: Assembly, angles_deg: Sequence[float], *, runs: int,
+                     samples: int, data_rate_sps: int) -> list[str]:
+    """The simulated station's mountings for a 3-D assembly on a plan, run by run (the
+    planner's; :func:`drivers.sim.station.default_mountings_3d`)."""
+    from drivers.sim.station import default_mountings_3d
 
-    return SIM_MOUNTINGS_3D
+    return default_mountings_3d(assembly, angles_deg, runs=runs, samples=samples,
+                                data_rate_sps=data_rate_sps)
 
 
 def sim_serial(index: int) -> str:

@@ -17,11 +17,11 @@ from harness.cli import main
 from harness.core.compensation import compensation
 from harness.core.errors import InputError
 from harness.core.frames import uniform_directions
+from harness.station.accept import run_plate
 from harness.station.build import build_station
 from harness.station.canonical import canonical_bytes, sha256_hex
 from harness.station.config import load_product_spec, parse_station
 from harness.station.preflight import SIM_SPEC
-from harness.station.accept import run_plate
 from harness.station.schema import validate_passport
 from tests.assembly_station import run_assembly_plate, truth_codes, z_scores
 from tests.journal_helpers import new_signer

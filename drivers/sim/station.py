@@ -39,6 +39,9 @@ from drivers.sim.world import World
 from drivers.sim.zaber_sim import DEFAULT_DEG_PER_STEP, ZaberSimulator
 from drivers.smc100_codec import StateKind
 from harness.core.assembly import Assembly
+from harness.core.chainnoise import position_mean_sigma_codes
+from harness.core.model import STANDARD_GRAVITY_MPS2, nominal_scale_mps2_per_code
+from harness.core.mountplan import choose_mountings
 from harness.core.stationtime import REMOUNT_S
 
 SIM_STAGES: tuple[str, ...] = ("zaber-ascii", "smc100", "cia402", "manual")
@@ -50,11 +53,9 @@ SIM_SETTLE_S = 1.0
 SIM_PLAN: Mapping[str, Any] = {"kind": "sweep", "start_deg": 0.0, "stop_deg": 90.0,
                                "step_deg": 1.0, "samples": SIM_SAMPLES, "settle_s": SIM_SETTLE_S}
 SIM_RUNS = 4
-#: A 3-D assembly's default mountings on the simulated station, run by run (repeated to the
-#: runs), and its held-out orientations: the cube turned so that the two tilt planes together
-#: see every direction, twice; then orientations of a third tilt plane and of the yaw flip that
-#: the fit never sees.
-SIM_MOUNTINGS_3D: tuple[str, ...] = ("A", "tilt-x")
+SIM_ANGLES_DEG: tuple[float, ...] = tuple(float(a) for a in range(0, 91))
+#: A 3-D assembly's held-out orientations on the simulated station: a third tilt plane and the
+#: yaw flip, which the planner's mountings (:func:`default_mountings_3d`) never show the fit.
 SIM_HOLDOUT_3D: tuple[Mapping[str, Any], ...] = (
     {"mounting": "tilt-y", "angles_deg": [15.0, 45.0, 75.0]},
     {"mounting": "B", "angles_deg": [20.0, 50.0, 80.0]},
@@ -64,6 +65,22 @@ SIM_HOLDOUT_3D: tuple[Mapping[str, Any], ...] = (
 #: an injected fault): serial stages, and the CiA 402 SDO client.
 REPLY_TIMEOUT_S = 1.0
 SDO_TIMEOUT_S = 0.6
+
+
+def default_mountings_3d(assembly: Assembly, angles_deg: Sequence[float], *, runs: int,
+                         samples: int = SIM_SAMPLES, data_rate_sps: int = 8) -> list[str]:
+    """The simulated station's mountings for a 3-D assembly, run by run: the planner's
+    fewest mountings identifying every axis (:func:`harness.core.mountplan.choose_mountings`,
+    for the chain's noise at this data rate and these samples per position), cycled over
+    the runs."""
+    per_mounting = max(1, runs // 2)
+    plan = choose_mountings(
+        assembly, list(angles_deg),
+        noise_code_std=position_mean_sigma_codes(data_rate_sps, samples),
+        k0_mps2_per_code=nominal_scale_mps2_per_code(vdd_v=5.0, sensitivity_v_per_g=1.0,
+                                                     data_rate_sps=data_rate_sps, pga=1),
+        g_mps2=STANDARD_GRAVITY_MPS2, runs_per_mounting=per_mounting)
+    return [plan.mountings[r % len(plan.mountings)] for r in range(runs)]
 
 
 def sim_serial(i: int) -> str:
@@ -100,7 +117,11 @@ class SimStation:
         An in-plane axis at phase φ reads at phase −φ in the reversals B and C (the unit is
         turned half about up), which its ``phase_deg`` table says."""
         if self.assembly is not None and mountings is None:
-            mountings = [SIM_MOUNTINGS_3D[r % len(SIM_MOUNTINGS_3D)] for r in range(runs)]
+            if plan is not None:
+                raise ValueError("a 3-D assembly on another plan needs its mountings given "
+                                 "(default_mountings_3d for that plan's angles)")
+            mountings = default_mountings_3d(self.assembly, SIM_ANGLES_DEG, runs=runs,
+                                             data_rate_sps=data_rate_sps)
         if self.assembly is not None and holdout is None:
             holdout = SIM_HOLDOUT_3D
         used = list(dict.fromkeys(mountings or ["A"]))

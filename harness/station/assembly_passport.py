@@ -58,15 +58,15 @@ ON_TARGET_TOLERANCE_DEG = 0.05
 
 @dataclass(frozen=True)
 class RunRows:
-    """One completed run of the journal: its positions' read-back angles (deg), mean codes and
-    their standard errors (positions × axes, codes), the sample standard deviations (codes)."""
+    """One completed run of the journal: its positions' read-back angles (deg), mean codes, the
+    samples per mean and their sample standard deviations (positions × axes, codes)."""
 
     run: int
     mounting: str
     holdout: bool
     angle_deg: np.ndarray
     code: np.ndarray
-    code_se: np.ndarray
+    samples: np.ndarray
     sample_std: np.ndarray
     completeness: tuple[RunCompleteness, ...]
 
@@ -110,7 +110,6 @@ def run_rows(journal: Journal, names: Sequence[str]) -> list[RunRows]:
         code = np.array([[float(p["channels"][n]["mean"]) for n in names] for p in positions])
         std = np.array([[float(p["channels"][n]["std"]) for n in names] for p in positions])
         count = np.array([[int(p["channels"][n]["n"]) for n in names] for p in positions])
-        se = std / np.sqrt(np.maximum(count, 1))
         off = int(sum(abs(float(p["readback_deg"]) - float(p["commanded_deg"]))
                       > ON_TARGET_TOLERANCE_DEG for p in positions))
         comp = tuple(RunCompleteness(run + 1, planned, len(positions),
@@ -118,7 +117,7 @@ def run_rows(journal: Journal, names: Sequence[str]) -> list[RunRows]:
                                      off) for n in names)
         out.append(RunRows(run, mounting_of[run], run >= runs, angle,
                            code.reshape(len(positions), len(names)),
-                           se.reshape(len(positions), len(names)),
+                           count.reshape(len(positions), len(names)),
                            std.reshape(len(positions), len(names)), comp))
     return out
 
@@ -137,10 +136,22 @@ class AssemblyOutcome:
 def _fit(rows: Sequence[RunRows], i: int, name: str, k0: float, g: float) -> Fit3DResult:
     f = np.concatenate([specific_force(r.mounting, r.angle_deg, g) for r in rows])
     code = np.concatenate([r.code[:, i] for r in rows])
-    se = np.concatenate([r.code_se[:, i] for r in rows])
-    # a position whose codes did not vary at all (σ = 0) would get infinite weight
-    floor = max(float(np.median(se[se > 0])) if np.any(se > 0) else 1.0, 1e-12) * 1e-3
-    return fit_axis_3d(f, code, k0_mps2_per_code=k0, code_std=np.maximum(se, floor), axis=name)
+    # One weight per run, from the RMS of its positions' sample deviations: the noise of the
+    # chain does not depend on the angle, and a weight per position from its own 16-odd codes
+    # is so noisy (a relative spread of ~45 % in variance) that the weighted fit's covariance
+    # would understate its scatter by ~15 %; a run of its own level (a noise burst) is still
+    # weighted down as a whole.
+    se = np.concatenate([np.full(r.code.shape[0], _run_se(r, i)) for r in rows])
+    return fit_axis_3d(f, code, k0_mps2_per_code=k0, code_std=se, axis=name)
+
+
+def _run_se(r: RunRows, i: int) -> float:
+    """Standard error (codes) of one position's mean code in run ``r``, axis ``i``: the RMS
+    sample deviation over the run's positions / √(samples per position), floored so that a
+    run whose codes never varied (a noise-free chain) keeps a finite weight."""
+    std = math.sqrt(float(np.mean(r.sample_std[:, i] ** 2)))
+    se = std / math.sqrt(max(float(np.mean(r.samples[:, i])), 1.0))
+    return max(se, 1e-6)
 
 
 def _repeats(rows: Sequence[RunRows], mountings: Sequence[str]) -> list[list[RunRows]]:

@@ -273,9 +273,10 @@ def check_acceptance(req: AcceptRequest, cwd: Path | None = None) -> Acceptance:
         if sim_assembly is not None:
             from drivers.registry import sim_mountings_3d
 
-            default = sim_mountings_3d()
-            runs_sim = req.runs if req.runs is not None else runs_given
-            mountings = tuple(default[r % len(default)] for r in range(runs_sim))
+            mountings = tuple(sim_mountings_3d(
+                sim_assembly, plan.angles_deg,
+                runs=req.runs if req.runs is not None else runs_given, samples=plan.samples,
+                data_rate_sps=8 if plan_file is None else plan_file.data_rate_sps))
         reports = Path(req.reports_dir) if req.reports_dir else cwd / "reports"
         signer = None
     else:
