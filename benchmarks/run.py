@@ -8,8 +8,11 @@ Runs, each in this process and in this order: ``bench_efficiency`` (estimator ef
 against the Cramér–Rao bound), ``bench_station`` (station time against the physical minimum),
 ``bench_accept`` (wall time of ``harness accept --sim`` with 1 and 8 units), ``bench_batch``
 (fit throughput), ``bench_planner`` (planned design against the paper's), ``bench_csv``
-(``harness fit`` on a 1.5 M-row sweep CSV: rows/s and memory) and ``bench_signing`` (the share
-of ``harness accept --sim`` wall time spent signing, and ``harness verify`` per unit), then —
+(``harness fit`` on a 1.5 M-row sweep CSV: rows/s and memory), ``bench_signing`` (the share
+of ``harness accept --sim`` wall time spent signing, and ``harness verify`` per unit),
+``bench_fit3d`` (the 3-D estimator against its Cramér–Rao bound, and the mounting plan's
+station time against the paper's one axis at a time) and ``bench_assembly`` (assembly
+passports against the simulated truth: coverage of 2u, the vector error's prediction), then —
 full mode only — the test suite (``python -m pytest --sim -q -p no:cacheprovider`` in a
 subprocess, in the environment this command was started with). Each benchmark module is
 imported when its turn comes; one that is missing, fails or returns a result without its
@@ -70,6 +73,9 @@ BENCHMARKS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("planner", "benchmarks.bench_planner", ("speedup_vs_paper",)),
     ("csv", "benchmarks.bench_csv", ("parse_rows_per_s", "memory_over_file")),
     ("signing", "benchmarks.bench_signing", ("signing_fraction", "verify_s_per_unit")),
+    ("fit3d", "benchmarks.bench_fit3d", ("efficiency", "station_time")),
+    ("assembly", "benchmarks.bench_assembly", ("coverage_2u",
+                                               "vector_ratio_realized_over_predicted")),
 )
 TEST_COMMAND: tuple[str, ...] = ("-m", "pytest", "--sim", "-q", "-p", "no:cacheprovider")
 REFERENCE_ITERATIONS = 20_000

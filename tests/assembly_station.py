@@ -5,7 +5,6 @@ the passports' numbers set against the simulated truth (shared by the assembly t
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,12 +37,10 @@ def run_assembly_plate(root: Path, *, assembly: str = "orthogonal-4", n_units: i
                        holdout: Sequence[Mapping[str, Any]] | None = None,
                        plan: Mapping[str, Any] | None = None,
                        spec: Path = SIM_ASSEMBLY_SPEC, lot: str = "LOT3D",
-                       setup: Callable[[SimStation], None] | None = None,
-                       durable: bool = True) -> PlateRun:
+                       setup: Callable[[SimStation], None] | None = None) -> PlateRun:
     """Acquire one plate of simulated ``assembly`` units and compute their passports (not
     sealed). ``setup`` may change the simulated world before anything moves (a table zero, a
-    seat error, the units' truth). ``durable=False`` skips the journals' fsync — only in a
-    process of its own (a benchmark), never in the test process."""
+    seat error, the units' truth)."""
     sim = build_sim_station(n_units=n_units, seed=seed, stage=stage, use_pty=False,
                             assembly=named_assembly(assembly))
     if setup is not None:
@@ -55,14 +52,10 @@ def run_assembly_plate(root: Path, *, assembly: str = "orthogonal-4", n_units: i
     serials = [u.serial for u in sim.units]
     station = build_station(cfg, serials, operator=sim.operator,
                             operator_name="simulated operator", sim=sim)
-    saved = os.fsync
-    if not durable:
-        os.fsync = lambda _fd: None
     try:
         outcomes = run_plate(station, load_product_spec(cfg.product_spec), serials, lot, root,
                              signer=new_signer(simulated=True))
     finally:
-        os.fsync = saved
         station.close()
     return PlateRun(sim, outcomes)
 

@@ -57,5 +57,5 @@ def start_fields(signer: Signer, unit: str = "SN0001", *, lot: str = "L1", attem
 def channel(codes: Sequence[int | float], **extra: Any) -> dict[str, Any]:
     """One channel of a position record: the codes with the mean, std and n the journal
     checks them against."""
-    mean, std = channel_stats(codes)
+    mean, std = channel_stats(codes)  # type: ignore[arg-type]  # floats: for hostile journals
     return {"codes": list(codes), "mean": mean, "std": std, "n": len(codes), **extra}

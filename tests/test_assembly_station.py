@@ -13,7 +13,9 @@ import pytest
 
 from drivers.operators import ScriptedOperator
 from drivers.registry import build_sim_station
+from drivers.sim.station import WorldFollowingOperator
 from harness.cli import main
+from harness.core.assembly import named_assembly
 from harness.core.compensation import compensation
 from harness.core.errors import InputError
 from harness.core.frames import uniform_directions
@@ -64,16 +66,13 @@ def test_assemblies_pass_through_harness_accept_with_remount_prompts(
 
 def test_remounts_are_asked_of_the_operator_and_a_refusal_stops_the_lot(tmp_path: Path) -> None:
     sim = build_sim_station(n_units=1, seed=2, use_pty=False,
-                            assembly=__import__("harness.core.assembly",
-                                                fromlist=["x"]).named_assembly("orthogonal-4"))
+                            assembly=named_assembly("orthogonal-4"))
     table = sim.station_table(product_spec=str(SIM_SPEC.with_name("sim_assembly_spec.toml")),
                               reports_dir=str(tmp_path), runs=2)
     cfg = parse_station(table, "simulated station", sha256_hex(canonical_bytes(table)),
                         tmp_path)
     # the scripted person confirms the first remount and then refuses: the world only turns
     # when the person does, and the refusal ends the lot INCOMPLETE
-    from drivers.sim.station import WorldFollowingOperator
-
     scripted = ScriptedOperator({"remount mounting=A run=0": "ok",
                                  "remount mounting=tilt-x run=1": "no"})
     station = build_station(cfg, ["SIM-0001"], operator=WorldFollowingOperator(scripted,
@@ -124,8 +123,11 @@ def test_the_passports_compensation_beats_the_nominal_and_matches_its_prediction
         assert after * 10 <= before, (unit.serial, after, before)
         realized2.append(after**2)
         predicted2.append(block["vector_error"]["predicted_rms_mps2"] ** 2)
+    # over 8 units the realised RMS scatters by ~15 % about the prediction (a unit's error is a
+    # quadratic form of its ~16 parameter errors); benchmarks/bench_assembly.py holds the 25 %
+    # over 200 assemblies
     ratio = math.sqrt(np.mean(realized2) / np.mean(predicted2))
-    assert 0.75 <= ratio <= 1.25, ratio
+    assert 0.6 <= ratio <= 1.6, ratio
 
 
 def test_the_block_rebuilds_its_own_compensation(plate: object) -> None:
@@ -177,8 +179,7 @@ def test_a_reversal_plan_separates_table_zero_face_and_sensor(tmp_path: Path) ->
 
 def test_a_plan_that_cannot_identify_a_direction_is_refused_in_one_line(tmp_path: Path) -> None:
     sim = build_sim_station(n_units=1, seed=1, use_pty=False,
-                            assembly=__import__("harness.core.assembly",
-                                                fromlist=["x"]).named_assembly("orthogonal-4"))
+                            assembly=named_assembly("orthogonal-4"))
     try:
         table = sim.station_table(product_spec=str(SIM_SPEC), reports_dir=str(tmp_path),
                                   runs=4, mountings=["A", "B", "A", "B"])
@@ -188,3 +189,40 @@ def test_a_plan_that_cannot_identify_a_direction_is_refused_in_one_line(tmp_path
         sim.close()
     text = str(exc.value)
     assert "\n" not in text and "mountings" in text and "(0, 0, 1)" in text
+
+
+K2_PER_MPS2 = 0.005 / 9.80665  # 0.005/g: robustness finding 1's nonlinearity
+
+
+def _with_k2(sim: object) -> None:
+    """Every axis of every unit gets K2 = 0.005/g, in the sensors and in the units' truth."""
+    import dataclasses
+
+    for rig in sim.rigs:  # type: ignore[attr-defined]
+        for c in rig.channels:
+            c.sensor.errors = dataclasses.replace(c.sensor.errors, k2_per_mps2=K2_PER_MPS2)
+    sim.units[:] = [dataclasses.replace(u, assembly_axes=tuple(  # type: ignore[attr-defined]
+        (n, dataclasses.replace(e, k2_per_mps2=K2_PER_MPS2)) for n, e in u.assembly_axes))
+        for u in sim.units]  # type: ignore[attr-defined]
+
+
+def test_k2_is_fitted_where_the_mountings_reach_negative_accelerations(tmp_path: Path) -> None:
+    (tmp_path / "a").mkdir()
+    biased = run_assembly_plate(tmp_path / "a", n_units=2, seed=7, setup=_with_k2)
+    z = np.array(z_scores(biased)).reshape(-1, 4)  # bias, scale error, two tilts per axis
+    assert not biased.outcomes[0].passport["assembly"]["k2_fitted"]
+    assert np.max(np.abs(z[:, 1])) > 10  # the linear fit's scale error is off by many u
+    (tmp_path / "b").mkdir()
+    fitted = run_assembly_plate(tmp_path / "b", n_units=2, seed=7, setup=_with_k2,
+                                mountings=["A", "tilt-x", "A-down", "tilt-x-down"])
+    z = np.array(z_scores(fitted)).reshape(-1, 4)
+    assert np.max(np.abs(z)) <= 3.5
+    for outcome in fitted.outcomes:
+        block = outcome.passport["assembly"]
+        assert block["k2_fitted"]
+        for name in block["axes_order"]:
+            a = block["axes"][name]
+            assert abs(a["k2_per_mps2"] - K2_PER_MPS2) <= 3 * a["k2_per_mps2_u"]
+        checks = {(c["axis"], c["name"]): c for a in outcome.passport["axes"].values()
+                  for c in a["checks"]}
+        assert all(checks[(n, "k2_per_g")]["verdict"] == "pass" for n in block["axes_order"])

@@ -246,8 +246,10 @@ def test_a_reversal_station_keeps_its_mountings_and_pays_for_remounting() -> Non
     assert r.proposal.mountings == ("A", "B", "A", "B")
     assert r.proposal.station_time.remount_s == 4 * 60.0
     assert r.paper.station_time.remount_s == 4 * 60.0
-    with pytest.raises(InputError, match="mounting A only"):
-        simulate(cfg, SPEC, r.proposal)
+    # the simulated station models every reversal (the simulated person remounts, 60 s each)
+    sim = simulate(cfg, SPEC, r.proposal, units=1)
+    assert set(sim.verdicts.values()) == {"PASS"}, sim.failed_checks
+    assert sim.station_s >= sim.minimum_s >= 4 * 60.0
 
 
 @settings(max_examples=6, deadline=None)

@@ -52,6 +52,8 @@ class ProductSpec:
     #: vector check (a per-axis product)
     vector_error_mps2: float | None = None
     vector_error_factor: float = 10.0
+    #: ``[assembly] k2_limit_per_g``: largest |K2·g| where the plan fits K2 (None: reported only)
+    k2_limit_per_g: float | None = None
 
     def convergence_limit(self, positions: int) -> int:
         """Largest acceptable ``converged_at`` for a run of ``positions`` measurements:
@@ -74,7 +76,8 @@ class ProductSpec:
             "compensation_factor": self.compensation_factor,
             **({} if self.vector_error_mps2 is None else {
                 "vector_error_mps2": self.vector_error_mps2,
-                "vector_error_factor": self.vector_error_factor}),
+                "vector_error_factor": self.vector_error_factor,
+                "k2_limit_per_g": self.k2_limit_per_g}),
             "sha256": self.sha256,
         }
 

@@ -142,6 +142,11 @@ MOUNTINGS_3D: Mapping[str, Mounting3D] = MappingProxyType({
         Mounting3D("D", tilt="+z", up="+y"),  # both flips: the unit's two half turns cancel
         Mounting3D("tilt-x", tilt="+x", up="+z"),  # tilt plane y-z: brings z into a plane
         Mounting3D("tilt-y", tilt="+y", up="+x"),  # tilt plane z-x
+        # the cube upside down in each tilt plane: the axis that is up at 0° points down, so
+        # every axis can see negative accelerations on a 0…90° table (what a K2 fit needs)
+        Mounting3D("A-down", tilt="+z", up="-y"),
+        Mounting3D("tilt-x-down", tilt="+x", up="-z"),
+        Mounting3D("tilt-y-down", tilt="+y", up="-x"),
     )
 })
 #: The sign with which the cube's seat error (a rotation about the tilt axis, the face

@@ -35,7 +35,7 @@ import numpy as np
 from harness.core.assembly import Assembly, axis_nominal
 from harness.core.compensation import Compensation, compensation, nominal_compensation
 from harness.core.errors import HarnessError
-from harness.core.fit3d import Fit3DResult, angle_between_deg, fit_axis_3d
+from harness.core.fit3d import K2_MIN_NEGATIVE_G, Fit3DResult, angle_between_deg, fit_axis_3d
 from harness.core.frames import specific_force, uniform_directions
 from harness.core.layout import assembly_vector_error, measured_axis_error_mps2
 from harness.station.config import ProductSpec
@@ -133,7 +133,15 @@ class AssemblyOutcome:
     error: str | None
 
 
-def _fit(rows: Sequence[RunRows], i: int, name: str, k0: float, g: float) -> Fit3DResult:
+def reaches_negative(rows: Sequence[RunRows], direction: np.ndarray, g: float) -> bool:
+    """Whether the rows point the (nominal) axis ``direction`` down to −0.2 g or lower: only
+    then is a second-order term identifiable (:data:`harness.core.fit3d.K2_MIN_NEGATIVE_G`)."""
+    f = np.concatenate([specific_force(r.mounting, r.angle_deg, g) for r in rows])
+    return bool(np.min(f @ direction) <= -K2_MIN_NEGATIVE_G * g)
+
+
+def _fit(rows: Sequence[RunRows], i: int, name: str, k0: float, g: float,
+         k2: bool = False) -> Fit3DResult:
     f = np.concatenate([specific_force(r.mounting, r.angle_deg, g) for r in rows])
     code = np.concatenate([r.code[:, i] for r in rows])
     # One weight per run, from the RMS of its positions' sample deviations: the noise of the
@@ -142,7 +150,7 @@ def _fit(rows: Sequence[RunRows], i: int, name: str, k0: float, g: float) -> Fit
     # would understate its scatter by ~15 %; a run of its own level (a noise burst) is still
     # weighted down as a whole.
     se = np.concatenate([np.full(r.code.shape[0], _run_se(r, i)) for r in rows])
-    return fit_axis_3d(f, code, k0_mps2_per_code=k0, code_std=se, axis=name)
+    return fit_axis_3d(f, code, k0_mps2_per_code=k0, code_std=se, axis=name, k2=k2)
 
 
 def _run_se(r: RunRows, i: int) -> float:
@@ -169,7 +177,10 @@ def _repeats(rows: Sequence[RunRows], mountings: Sequence[str]) -> list[list[Run
 
 def _entry(fit: Fit3DResult, nominal: np.ndarray) -> dict[str, Any]:
     u = fit.u
+    k2 = {} if fit.k2_per_mps2 is None else {"k2_per_mps2": fit.k2_per_mps2,
+                                              "k2_per_mps2_u": fit.k2_per_mps2_u}
     return {
+        **k2,
         "bias_mps2": fit.bias_mps2, "bias_mps2_u": u.bias_mps2,
         "scale_mps2_per_code": fit.k_mps2_per_code,
         "scale_mps2_per_code_u": u.k_mps2_per_code,
@@ -213,8 +224,11 @@ def assembly_outcome(journal: Journal, assembly: Assembly, spec: ProductSpec, g_
         for n in names:
             axes[n]["checks"] = [c.to_dict() for c in axes[n]["checks"]]
         return AssemblyOutcome(None, axes, checks, None)
+    # K2 is fitted where the plan makes it identifiable for every axis (each one pointed down
+    # to −0.2 g or lower): it then no longer biases scale and direction
+    k2 = all(reaches_negative(fit_rows, assembly.axis(n).vector, g_mps2) for n in names)
     try:
-        fits = [_fit(fit_rows, i, n, k0[i], g_mps2) for i, n in enumerate(names)]
+        fits = [_fit(fit_rows, i, n, k0[i], g_mps2, k2) for i, n in enumerate(names)]
     except HarnessError as exc:
         for n in names:
             axes[n]["checks"] = [c.to_dict() for c in axes[n]["checks"]]
@@ -228,7 +242,8 @@ def assembly_outcome(journal: Journal, assembly: Assembly, spec: ProductSpec, g_
         per_repeat: list[dict[str, Any]] = []
         if len(repeats) > 1:
             for j, group in enumerate(repeats):
-                rf = _fit(group, i, n, k0[i], g_mps2)
+                rf = _fit(group, i, n, k0[i], g_mps2,
+                          k2 and reaches_negative(group, nominal, g_mps2))
                 per_repeat.append({"repeat": j + 1, "runs": [r.run + 1 for r in group],
                                    **_entry(rf, nominal)})
         a_checks = [
@@ -242,6 +257,10 @@ def assembly_outcome(journal: Journal, assembly: Assembly, spec: ProductSpec, g_
             _at_most("residual_rms_mps2", n, fit.residual_rms_mps2,
                      lim["residual_rms_mps2"].limit, "m/s^2", "residual RMS of the 3-D fit"),
         ]
+        if fit.k2_per_mps2 is not None and spec.k2_limit_per_g is not None:
+            a_checks.append(_guarded("k2_per_g", n, fit.k2_per_mps2 * g_mps2,
+                                     float(fit.k2_per_mps2_u or 0.0) * g_mps2,
+                                     spec.k2_limit_per_g, kg, "1/g"))
         if len(per_repeat) > 1:
             for key in ("bias_mps2", "scale_error_ppm"):
                 vals = [r[key] for r in per_repeat]
@@ -274,6 +293,9 @@ def assembly_outcome(journal: Journal, assembly: Assembly, spec: ProductSpec, g_
         "axes_order": names,
         "g_mps2": g_mps2,
         "mountings": list(dict.fromkeys(r.mounting for r in fit_rows)),
+        # with K2 fitted, the compensation below is still the linear part (w, c): what a
+        # firmware's matrix can apply; the K2 term stays in the vector error
+        "k2_fitted": k2,
         "axes": {n: {
             "channel": assembly.axis(n).channel,
             "nominal_direction": [float(v) for v in assembly.axis(n).vector],

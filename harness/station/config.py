@@ -110,11 +110,14 @@ def parse_product_spec(data: Mapping[str, Any], source: str, digest: str) -> Pro
     vector = asm.number("vector_error_mps2", positive=True) if asm.has("vector_error_mps2") \
         else None
     vector_factor = asm.number("factor", 10.0, lo=1.0)
+    k2_limit = asm.number("k2_limit_per_g", positive=True) if asm.has("k2_limit_per_g") \
+        else None
     asm.done()
     top.done()
     return ProductSpec(product, limits, guard, p_min, max_n, tol_u, comp_rms, factor, digest,
                        source, dict(data), max_fraction, min_positions,
-                       vector_error_mps2=vector, vector_error_factor=vector_factor)
+                       vector_error_mps2=vector, vector_error_factor=vector_factor,
+                       k2_limit_per_g=k2_limit)
 
 
 def load_product_spec(path: Path) -> ProductSpec:

@@ -72,10 +72,6 @@ def simulate(cfg: StationConfig, spec: ProductSpec, proposal: Proposal, *, seed:
     n = units if units is not None else len(cfg.slots)
     if not 1 <= n <= 32:
         raise InputError(f"simulated units {n}: expected 1..32")
-    if len(set(proposal.mountings)) > 1:
-        raise InputError(f"{cfg.source}: mountings: the simulated station models mounting A "
-                         f"only, so a plan with mountings {''.join(proposal.mountings)} cannot "
-                         "be confirmed by simulation (use --no-simulate)")
     notes = []
     chains = {(a.vdd_v, a.sensitivity_v_per_g, a.pga) for s in cfg.slots for a in s.axes}
     if chains - {SIM_CHAIN}:

@@ -77,8 +77,12 @@ def axis_verdict(doc: Mapping[str, Any], entry: Mapping[str, Any]) -> str:
 
 
 def failing_checks(doc: Mapping[str, Any]) -> list[tuple[str, dict[str, Any]]]:
-    return [(axis, c) for axis, entry in doc["axes"].items() for c in entry["checks"]
-            if c["verdict"] != "pass"]
+    out = [(axis, c) for axis, entry in doc["axes"].items() for c in entry["checks"]
+           if c["verdict"] != "pass"]
+    block = doc.get("assembly")
+    if isinstance(block, Mapping):
+        out += [("assembly", c) for c in block.get("checks") or [] if c["verdict"] != "pass"]
+    return out
 
 
 def _head(title: str) -> str:
@@ -210,6 +214,54 @@ def _axis_section(doc: Mapping[str, Any], axis: str, entry: Mapping[str, Any]) -
     return "\n".join(out)
 
 
+def _vec(v: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{float(x):+.6f}" for x in v) + ")"
+
+
+def _assembly_section(block: Mapping[str, Any]) -> str:
+    """A 3-D assembly: each axis's measured direction and numbers, the compensation a firmware
+    applies, and the vector error predicted and measured on the held-out orientations."""
+    out = [f"<h2 id='assembly'>Assembly {_e(block['name'])}</h2>",
+           f"<p>Fitted from every mounting at once: {_e(', '.join(block['mountings']))}"
+           f"{' (with the second-order term K2)' if block.get('k2_fitted') else ''}. "
+           "Directions are unit vectors in the cube frame.</p>",
+           "<table><tr><th class='l'>axis</th><th class='l'>direction</th>"
+           "<th>from nominal, °</th><th>u, °</th><th>bias, m/s²</th><th>scale error, ppm</th>"
+           "<th>residual RMS, m/s²</th></tr>"]
+    for name in block["axes_order"]:
+        a = block["axes"][name]
+        out.append(f"<tr><td class='l'>{_e(name)}</td><td class='l'><code>"
+                   f"{_e(_vec(a['direction']))}</code></td>"
+                   f"<td>{plain(a['direction_error_deg'])}</td>"
+                   f"<td>{plain(a['direction_u_deg'])}</td>"
+                   f"<td>{measured(a['bias_mps2'], a['bias_mps2_u'])}</td>"
+                   f"<td>{measured(a['scale_error_ppm'], a['scale_error_ppm_u'])}</td>"
+                   f"<td>{plain(a['residual_rms_mps2'])}</td></tr>")
+    out.append("</table>")
+    comp = block["compensation"]
+    head = "".join(f"<th>{_e(n)}</th>" for n in block["axes_order"])
+    out.append(f"<p>Compensation <code>{_e(comp['model'])}</code> (matrix in m/s² per code; "
+               "<code>harness export</code> writes it for a firmware):</p>")
+    out.append(f"<table><tr><th class='l'></th>{head}<th>offset, m/s²</th></tr>")
+    for label, row, off in zip("xyz", comp["matrix"], comp["offset_mps2"], strict=True):
+        cells = "".join(f"<td>{float(v):.6g}</td>" for v in row)
+        out.append(f"<tr><th class='l'>{label}</th>{cells}<td>{float(off):.6g}</td></tr>")
+    out.append("</table>")
+    ve = block["vector_error"]
+    hold = block.get("holdout")
+    text = (f"Predicted vector error from the passport's own uncertainties: "
+            f"{plain(ve['predicted_rms_mps2'])} m/s² RMS; the paper's figure for this layout "
+            f"and these axes: {plain(ve['paper_figure_mps2'])} m/s².")
+    if isinstance(hold, Mapping):
+        text += (f" On {int(hold['positions'])} held-out orientations: "
+                 f"{plain(hold['rms_before_mps2'])} m/s² RMS before compensation (nominal), "
+                 f"{plain(hold['rms_after_mps2'])} m/s² after.")
+    out.append(f"<p>{_e(text)}</p>")
+    if block.get("checks"):
+        out.append(_checks_table("assembly", block))
+    return "\n".join(out)
+
+
 def _events(doc: Mapping[str, Any]) -> str:
     events = list(doc.get("events") or [])
     retries = doc["traceability"].get("retries")
@@ -267,6 +319,8 @@ def unit_page(doc: dict[str, Any], seal_problem: str | None = None) -> str:
     parts = [_head(f"Passport {unit}"), _banner(seal_problem),
              f"<h1>Passport {_e(unit)} <span class='{doc['verdict']}'>{_e(doc['verdict'])}"
              "</span></h1>", _summary(doc, unit), _meta(doc)]
+    if isinstance(doc.get("assembly"), Mapping):
+        parts.append(_assembly_section(doc["assembly"]))
     for axis, entry in doc["axes"].items():
         parts.append(_axis_section(doc, axis, entry))
     parts.append(_events(doc))
