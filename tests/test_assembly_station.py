@@ -48,7 +48,7 @@ def test_assemblies_pass_through_harness_accept_with_remount_prompts(
         assert validate_passport(doc) is None
         assert doc["verdict"] == "PASS"
         block = doc["assembly"]
-        assert block["name"] == assembly and block["mountings"] == ["A", "tilt-x"]
+        assert block["name"] == assembly and block["mountings"] == ["tilt-y", "B"]
         assert set(truth[unit]) == set(block["axes_order"])
         for name in block["axes_order"]:
             a, t = block["axes"][name], truth[unit][name]
@@ -59,7 +59,7 @@ def test_assemblies_pass_through_harness_accept_with_remount_prompts(
         assert block["holdout"]["rms_after_mps2"] * 10 <= block["holdout"]["rms_before_mps2"]
     journal = (reports / "L" / "SIM-0001.journal.jsonl").read_text().splitlines()
     starts = [json.loads(line) for line in journal if '"run_start"' in line]
-    assert [s["mounting"] for s in starts] == ["A", "tilt-x", "A", "tilt-x", "tilt-y", "B"]
+    assert [s["mounting"] for s in starts] == ["tilt-y", "B", "tilt-y", "B", "A", "tilt-x"]
     assert [bool(s.get("holdout")) for s in starts] == [False] * 4 + [True] * 2
     assert main(["verify", str(reports / "L")]) == 0
 
@@ -73,8 +73,8 @@ def test_remounts_are_asked_of_the_operator_and_a_refusal_stops_the_lot(tmp_path
                         tmp_path)
     # the scripted person confirms the first remount and then refuses: the world only turns
     # when the person does, and the refusal ends the lot INCOMPLETE
-    scripted = ScriptedOperator({"remount mounting=A run=0": "ok",
-                                 "remount mounting=tilt-x run=1": "no"})
+    scripted = ScriptedOperator({"remount mounting=tilt-y run=0": "ok",
+                                 "remount mounting=B run=1": "no"})
     station = build_station(cfg, ["SIM-0001"], operator=WorldFollowingOperator(scripted,
                                                                                sim.world),
                             sim=sim)
@@ -84,8 +84,8 @@ def test_remounts_are_asked_of_the_operator_and_a_refusal_stops_the_lot(tmp_path
     finally:
         station.close()
     assert outcomes[0].passport["verdict"] == "INCOMPLETE"
-    assert "remount to tilt-x not confirmed" in outcomes[0].passport["verdict_reason"]
-    assert sim.world.mounting.name == "tilt-x"
+    assert "remount to B not confirmed" in outcomes[0].passport["verdict_reason"]
+    assert sim.world.mounting.name == "B"
 
 
 @pytest.fixture(scope="module")

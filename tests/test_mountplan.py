@@ -39,14 +39,24 @@ def choose(name: str, **kwargs: object):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("name", ["orthogonal-4", "paper-optimum", "two-axis"])
 def test_two_mountings_identify_every_assembly_and_one_never_does(name: str) -> None:
     p = choose(name)
-    assert p.mountings == ("A", "tilt-x")
-    assert p.runs == ("A", "tilt-x", "A", "tilt-x") and p.runs_per_mounting == 2
+    # of the pairs that identify every direction (as few mountings and remounts), the one with
+    # the smallest bounds: tilt-y + B, whose yaw flip reverses x
+    assert p.mountings == ("tilt-y", "B")
+    assert p.runs == ("tilt-y", "B", "tilt-y", "B") and p.runs_per_mounting == 2
     assert identified_span(p.mountings, PAPER).rank == 3
     # every single candidate is refused for its one tilt plane, naming the unseen direction
     singles = [r for r in p.reasons if " + " not in r.split(":")[0]]
     assert [r.split(":")[0] for r in singles] == ["A", "tilt-x", "tilt-y", "B"]
     assert all("spans 2 dimension(s)" in r for r in singles)
-    assert any(r.startswith("A + tilt-x + tilt-y: not needed") for r in p.reasons)
+    assert any(r.startswith("A + tilt-x: as few mountings and remounts, larger bounds")
+               for r in p.reasons)
+    assert any(r.startswith("tilt-y + B + A: not needed") for r in p.reasons)
+    # at the same cost the first pair in the candidates' order had 4.4 × the bias bound
+    first = choose(name, candidates=("A", "tilt-x"))
+    assert first.mountings == ("A", "tilt-x")
+    for axis in p.crb:
+        assert p.crb[axis].bias_mps2 < first.crb[axis].bias_mps2
+        assert p.crb[axis].scale_error_ppm < first.crb[axis].scale_error_ppm
     # the two-axis unit has only in-plane axes, yet its fit in 3-D needs the turned mounting
     # too: one plane leaves each axis's component along the tilt axis unmeasured
     assert set(p.crb) == set(named_assembly(name).names)
@@ -54,7 +64,7 @@ def test_two_mountings_identify_every_assembly_and_one_never_does(name: str) -> 
 
 def test_remounts_are_counted_as_the_station_time_counts_them() -> None:
     p = choose("orthogonal-4", runs_per_mounting=3)
-    assert p.runs == ("A", "tilt-x") * 3
+    assert p.runs == ("tilt-y", "B") * 3
     table = TableConfig(0.0, 90.0, 30.0, 120.0, 0.05)
     t = physical_minimum(list(PAPER), runs=len(p.runs), samples=16, data_rate_sps=8,
                          settle_s=1.0, table=table, mountings=p.runs)
@@ -79,16 +89,18 @@ def test_predicted_bound_is_the_design_bound_of_all_runs() -> None:
 
 
 def test_targets_pick_the_first_set_that_meets_them() -> None:
-    base = choose("orthogonal-4")
+    pair = ("A", "tilt-x", "tilt-y")
+    base = choose("orthogonal-4", candidates=pair)
     worst_bias = max(u.bias_mps2 for u in base.crb.values())
-    # met by the first pair: the same answer
-    assert choose("orthogonal-4", targets=MountingTargets(bias_mps2=worst_bias * 1.01)
-                  ).mountings == ("A", "tilt-x")
-    # a bias u below A + tilt-x's: tilt-y + B, which reverses x, is the first pair that meets it
-    p = choose("orthogonal-4", targets=MountingTargets(bias_mps2=worst_bias / 2))
-    assert p.mountings == ("tilt-y", "B")
-    assert all(u.bias_mps2 <= worst_bias / 2 for u in p.crb.values())
-    assert p.reasons[4].startswith("A + tilt-x: axis Ox: bias u")
+    # met by the pairs: the one with the smallest bounds
+    assert choose("orthogonal-4", candidates=pair,
+                  targets=MountingTargets(bias_mps2=worst_bias * 1.01)).mountings == base.mountings
+    # a bias u below every pair's of these three: the first triple
+    p = choose("orthogonal-4", candidates=pair,
+               targets=MountingTargets(bias_mps2=worst_bias * 0.85))
+    assert p.mountings == ("A", "tilt-x", "tilt-y")
+    assert all(u.bias_mps2 <= worst_bias * 0.85 for u in p.crb.values())
+    assert any(r.startswith("A + tilt-x: axis Ox: bias u") for r in p.reasons)
     # tighter than all four candidates reach together: one line naming the axis and target
     for targets, needle in ((MountingTargets(direction_deg=1e-4), "direction u"),
                             (MountingTargets(scale_error_ppm=1.0), "scale error u"),

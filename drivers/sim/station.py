@@ -54,12 +54,18 @@ SIM_PLAN: Mapping[str, Any] = {"kind": "sweep", "start_deg": 0.0, "stop_deg": 90
                                "step_deg": 1.0, "samples": SIM_SAMPLES, "settle_s": SIM_SETTLE_S}
 SIM_RUNS = 4
 SIM_ANGLES_DEG: tuple[float, ...] = tuple(float(a) for a in range(0, 91))
-#: A 3-D assembly's held-out orientations on the simulated station: a third tilt plane and the
-#: yaw flip, which the planner's mountings (:func:`default_mountings_3d`) never show the fit.
-SIM_HOLDOUT_3D: tuple[Mapping[str, Any], ...] = (
-    {"mounting": "tilt-y", "angles_deg": [15.0, 45.0, 75.0]},
-    {"mounting": "B", "angles_deg": [20.0, 50.0, 80.0]},
-)
+#: Where a 3-D assembly's held-out orientations come from on the simulated station: the first
+#: two of these mountings that the plan does not use, at these angles.
+SIM_HOLDOUT_MOUNTINGS: tuple[str, ...] = ("A", "tilt-x", "tilt-y", "B")
+SIM_HOLDOUT_ANGLES_DEG: tuple[tuple[float, ...], ...] = ((15.0, 45.0, 75.0), (20.0, 50.0, 80.0))
+
+
+def default_holdout_3d(mountings: Sequence[str]) -> list[dict[str, Any]]:
+    """Held-out orientations for a plan with ``mountings``: two mountings it never uses, so the
+    vector error is measured where the fit has seen nothing."""
+    unused = [m for m in SIM_HOLDOUT_MOUNTINGS if m not in mountings]
+    return [{"mounting": m, "angles_deg": list(a)}
+            for m, a in zip(unused, SIM_HOLDOUT_ANGLES_DEG, strict=False)]
 #: Real-time reply timeouts of the simulated station's stage drivers (the simulators answer in
 #: microseconds; the margin is for a loaded machine, where a late ordinary reply would look like
 #: an injected fault): serial stages, and the CiA 402 SDO client.
@@ -113,7 +119,8 @@ class SimStation:
         """A station file's content for this plate (the embedded default station); ``plan``
         (a ``[plan]`` table), ``data_rate_sps``, ``mountings`` and ``holdout`` (``[[holdout]]``
         tables) replace the defaults. A 3-D assembly's plate gets its ``assembly`` table and,
-        by default, :data:`SIM_MOUNTINGS_3D` repeated to the runs and :data:`SIM_HOLDOUT_3D`.
+        by default, the planner's mountings (:func:`default_mountings_3d`) and held-out
+        orientations in two others (:func:`default_holdout_3d`).
         An in-plane axis at phase φ reads at phase −φ in the reversals B and C (the unit is
         turned half about up), which its ``phase_deg`` table says."""
         if self.assembly is not None and mountings is None:
@@ -123,7 +130,7 @@ class SimStation:
             mountings = default_mountings_3d(self.assembly, SIM_ANGLES_DEG, runs=runs,
                                              data_rate_sps=data_rate_sps)
         if self.assembly is not None and holdout is None:
-            holdout = SIM_HOLDOUT_3D
+            holdout = default_holdout_3d(mountings or ())
         used = list(dict.fromkeys(mountings or ["A"]))
         slots = []
         for rig in self.rigs:

@@ -15,10 +15,12 @@ import math
 from pathlib import Path
 from typing import Any
 
+from harness.core.assembly import Assembly
 from harness.core.errors import InputError
 from harness.core.planner import DATA_RATES_SPS, NUMBERS, PlanResult, Proposal, Targets, plan
 from harness.station.config import (
     StationConfig,
+    load_assembly,
     load_product_spec,
     load_station,
     parse_station,
@@ -74,6 +76,10 @@ def register(sub: Any) -> None:
                    help="units on the simulated plate with --sim (default 2)")
     p.add_argument("--sim-seed", type=int, default=0, metavar="S",
                    help="simulation seed, as harness accept --sim-seed (default 0)")
+    p.add_argument("--sim-assembly", metavar="NAME|FILE",
+                   help="with --sim: units of a 3-D assembly (orthogonal-4, paper-optimum or a "
+                        "TOML file); the plan is then the mountings (a station file names its "
+                        "assembly itself)")
     p.add_argument("--no-simulate", action="store_true",
                    help="only predict; do not confirm by simulation")
     p.add_argument("--write-plan", metavar="FILE",
@@ -99,7 +105,13 @@ def sim_station_config(n_units: int) -> StationConfig:
 
 
 def run_plan(args: argparse.Namespace) -> int:
+    if args.sim_assembly is not None and not args.sim:
+        raise InputError("--sim-assembly: only with --sim (a station file names its assembly)")
     cfg = sim_station_config(args.sim_units) if args.sim else load_station(Path(args.station))
+    assembly = cfg.assembly if args.sim_assembly is None else load_assembly(
+        args.sim_assembly, Path.cwd(), "--sim-assembly")
+    if assembly is not None:
+        return _plan_mountings(args, cfg, assembly)
     if cfg.table is None:
         # the planner's own message names the keys; this one also says where to get a table
         raise InputError(f"{cfg.source}: table: missing (the planner needs the table's travel "
@@ -132,6 +144,47 @@ def run_plan(args: argparse.Namespace) -> int:
     else:
         print(_text(result, out))
     return code
+
+
+def _plan_mountings(args: argparse.Namespace, cfg: StationConfig, assembly: Assembly) -> int:
+    """A 3-D assembly: the fewest mountings (then remounts) with which every axis is identified
+    and meets the targets (``--target-misalignment-u`` is the direction's u), on the station's
+    sweep and chain; the runs are the station's, cycled over the mountings."""
+    from harness.core.chainnoise import position_mean_sigma_codes
+    from harness.core.mountplan import MountingTargets, choose_mountings
+
+    axes = cfg.slots[0].axes if cfg.slots else ()
+    rate = min((a.data_rate_sps for a in axes), default=8)
+    k0 = [a.k0_mps2_per_code for a in axes] if len(axes) == len(assembly.axes) else \
+        axes[0].k0_mps2_per_code if axes else 1.0
+    targets = MountingTargets(bias_mps2=args.target_bias_u,
+                              scale_error_ppm=args.target_scale_u,
+                              direction_deg=args.target_misalignment_u)
+    per_mounting = max(1, cfg.runs // 2)
+    result = choose_mountings(
+        assembly, cfg.plan.angles_deg,
+        noise_code_std=position_mean_sigma_codes(rate, cfg.plan.samples),
+        k0_mps2_per_code=k0, g_mps2=cfg.g_mps2, runs_per_mounting=per_mounting,
+        targets=targets if targets.items() else None)
+    out = {"station": cfg.station_id, "assembly": assembly.name, **result.to_dict()}
+    if args.json:
+        print(json.dumps(out, indent=2, allow_nan=False))
+        return 0
+    lines = [f"assembly {assembly.name}: mountings {', '.join(result.mountings)} "
+             f"(runs {' '.join(result.runs)}, {result.remounts} remounts), on "
+             f"{len(cfg.plan.angles_deg)} positions × {cfg.plan.samples} samples at {rate} SPS",
+             "predicted standard uncertainties (Cramér–Rao bound over all runs):"]
+    for name, u in result.crb.items():
+        lines.append(f"  {name}: bias {u.bias_mps2:.3g} m/s², scale error "
+                     f"{u.scale_error_ppm:.3g} ppm, direction {u.direction_deg:.3g}°")
+    lines += [f"not taken: {r}" for r in result.reasons]
+    lines.append(f'for the station file: mountings = [{", ".join(repr(m) for m in result.runs)}]'
+                 .replace("'", '"'))
+    if not args.no_simulate:
+        lines.append("confirm by simulation: harness accept --sim --sim-assembly "
+                     f"{args.sim_assembly or assembly.name}")
+    print("\n".join(lines))
+    return 0
 
 
 def _write_plan(path: Path, result: PlanResult) -> None:

@@ -8,7 +8,11 @@ tries the sets of candidate mountings in the order
 1. fewest mountings (each is an operator's remount per run and a run of station time),
 2. then fewest remounts of the run order (the set repeated ``runs_per_mounting`` times, as the
    station cycles a reversal sequence: A, tilt-x, A, tilt-x),
-3. then the candidates' order (the first candidate is the baseline mounting),
+3. then, among the sets that qualify at that cost, the smallest bounds: the geometric mean of
+   the worst axis's bias, scale-error and direction bounds (each relative to the same of the
+   other sets, so the units cancel) — the same station time for a better passport; e.g.
+   tilt-y + B, whose B reverses x, beats A + tilt-x by 4.4 × in bias u for orthogonal-4,
+4. then the candidates' order (the first candidate is the baseline mounting),
 
 and takes the first set with which
 
@@ -279,19 +283,40 @@ def choose_mountings(
         if outcome.failure is not None:
             reasons.append(f"{_label(mset)}: {outcome.failure}")
             continue
-        reasons += _passed_over(sets, index, mset, cands, assembly, angles, runs_per_mounting,
-                                noise, k0, g, outcome)
-        runs = order_of(mset)
+        cost = (len(mset), remount_count(order_of(mset)))
+        rivals = [(ms, _try(ms, assembly, angles, runs_per_mounting, noise, k0, g, targets,
+                            need_negative))
+                  for ms in sets[index + 1:]
+                  if (len(ms), remount_count(order_of(ms))) == cost]
+        passing = [(mset, outcome)] + [(ms, o) for ms, o in rivals if o.failure is None]
+        # min() keeps the first of equals: the candidates' order breaks a tie
+        chosen, best = min(passing, key=lambda t: _score(t[1].crb, [o.crb for _, o in passing]))
+        reasons += _passed_over(sets, index, chosen, cands, assembly, angles, runs_per_mounting,
+                                noise, k0, g, best)
+        runs = order_of(chosen)
         return MountingPlan(
-            mountings=tuple(m.name for m in mset), orientations=tuple(mset), runs=runs,
+            mountings=tuple(m.name for m in chosen), orientations=tuple(chosen), runs=runs,
             remounts=remount_count(runs),
-            runs_per_mounting=runs_per_mounting, crb=MappingProxyType(outcome.crb),
-            lowest_g=MappingProxyType(outcome.lowest_g), targets=targets,
+            runs_per_mounting=runs_per_mounting, crb=MappingProxyType(best.crb),
+            lowest_g=MappingProxyType(best.lowest_g), targets=targets,
             need_negative=need_negative, reasons=tuple(reasons))
     # every set fails: the full set is the best there is (rows only add information, so its
     # bounds are the lowest of all), and its reason is the last
     raise InputError(f"no set of the candidate mountings will do ({runs_per_mounting} run(s) "
                      f"each); with all of them, {reasons[-1]}")
+
+
+_BOUNDS = ("bias_mps2", "scale_error_ppm", "direction_deg")
+
+
+def _top(crb: Mapping[str, Uncertainty3D], name: str) -> float:
+    return max(float(getattr(u, name)) for u in crb.values())
+
+
+def _score(crb: Mapping[str, Uncertainty3D],
+           among: Sequence[Mapping[str, Uncertainty3D]]) -> float:
+    """The geometric mean of a set's worst bounds, each over the smallest of ``among``."""
+    return math.prod(_top(crb, n) / min(_top(c, n) for c in among) for n in _BOUNDS) ** (1 / 3)
 
 
 def _worst(crb: Mapping[str, Uncertainty3D]) -> str:
@@ -305,17 +330,17 @@ def _worst(crb: Mapping[str, Uncertainty3D]) -> str:
 def _passed_over(sets: list[tuple[Mounting3D, ...]], index: int, chosen: tuple[Mounting3D, ...],
                  cands: list[Mounting3D], assembly: Assembly, angles: FloatArray, runs: int,
                  noise: list[float], k0: list[float], g: float, outcome: _Outcome) -> list[str]:
-    """Why the later sets of the same size and the chosen set plus one more candidate were
-    not taken, with their bounds against the chosen set's."""
+    """Why the other sets of the same size (from ``index`` on) and the chosen set plus one
+    more candidate were not taken, with their bounds against the chosen set's."""
     mine = _worst(outcome.crb)
     out = []
-    for mset in sets[index + 1:]:
-        if len(mset) != len(chosen):
+    for mset in sets[index:]:
+        if len(mset) != len(chosen) or mset == chosen:
             continue
         other = _try(mset, assembly, angles, runs, noise, k0, g, None, False)
         what = other.failure if other.failure is not None else _worst(other.crb)
-        out.append(f"{_label(mset)}: as few mountings and remounts, later in the candidates' "
-                   f"order ({what}; chosen: {mine})")
+        out.append(f"{_label(mset)}: as few mountings and remounts, larger bounds or later "
+                   f"in the candidates' order ({what}; chosen: {mine})")
     extra = next((m for m in cands if m not in chosen), None)
     if extra is not None:
         larger = (*chosen, extra)
