@@ -8,8 +8,8 @@ Usage, from the repository root::
 Sections (keys of :func:`run`'s dict):
 
 1. ``efficiency`` — for the ``orthogonal-4`` and ``paper-optimum`` assemblies on the mountings
-   :func:`harness.core.mountplan.choose_mountings` picks (A + tilt-x, run order A, tilt-x, A,
-   tilt-x), each run the paper's sweep 0…90° in 1° steps with the 8 SPS position-mean noise of
+   :func:`harness.core.mountplan.choose_mountings` picks (tilt-y + B, run order tilt-y, B,
+   tilt-y, B), each run the paper's sweep 0…90° in 1° steps with the 8 SPS position-mean noise of
    16 samples (:func:`harness.core.chainnoise.position_mean_sigma_codes`), Monte Carlo over
    seeded units (bias σ 0.1 m/s², scale error σ 1 %, direction σ 0.5° per tilt around nominal),
    every axis fitted by :func:`harness.core.fit3d.fit_axis_3d`. ``efficiency[assembly][number]``
@@ -33,16 +33,17 @@ Measured on this project's 2-core machine with ``python benchmarks/bench_fit3d.p
 =============  =====  ===========  ======  ======
 assembly       bias   scale error  tilt 1  tilt 2
 =============  =====  ===========  ======  ======
-orthogonal-4   0.995  0.994        0.995   0.995
-paper-optimum  1.010  1.011        1.005   1.013
+orthogonal-4   0.996  1.009        0.995   0.999
+paper-optimum  0.995  0.997        0.996   0.984
 =============  =====  ===========  ======  ======
 
 Each ratio's Monte Carlo standard error is 0.008 and every mean error is within 0.9 standard
-errors of zero; the four ratios of an assembly move together (the same noise drives them):
-seeds 1 and 2 give 0.987–1.012. Station time, predicted (physical minimum in brackets):
+errors of zero; the four ratios of an assembly move together (the same noise drives them).
+On A + tilt-x (the planner's choice before it broke ties by the bounds) seed 0 gave
+0.994–1.013. Station time, predicted (physical minimum in brackets):
 
 =============  ===================================  ====================================  =====
-assembly       mounting plan A, tilt-x × 2          one axis at a time                    ratio
+assembly       mounting plan tilt-y, B × 2          one axis at a time                    ratio
 =============  ===================================  ====================================  =====
 two-axis       1434 s (1426 s), 4 runs, 4 remounts  2391 s (2375 s), 8 runs, 0 remounts   1.67
 orthogonal-4   1435 s (1426 s), 4 runs, 4 remounts  4966 s (4932 s), 16 runs, 3 remounts  3.46
