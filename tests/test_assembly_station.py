@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from harness.station.preflight import SIM_SPEC
 from harness.station.schema import validate_passport
 from tests.assembly_station import run_assembly_plate, truth_codes, z_scores
 from tests.journal_helpers import new_signer
+from tests.test_export import build_program
 
 pytestmark = pytest.mark.xdist_group("assembly_station")
 
@@ -62,6 +64,30 @@ def test_assemblies_pass_through_harness_accept_with_remount_prompts(
     assert [s["mounting"] for s in starts] == ["tilt-y", "B", "tilt-y", "B", "A", "tilt-x"]
     assert [bool(s.get("holdout")) for s in starts] == [False] * 4 + [True] * 2
     assert main(["verify", str(reports / "L")]) == 0
+    capsys.readouterr()
+    passport = reports / "L" / "SIM-0001.passport.json"
+    # the paper's figure for the measured layout: layout evaluate --passport gives the
+    # passport's own
+    assert main(["layout", "evaluate", "--passport", str(passport), "--json"]) == 0
+    figure = json.loads(capsys.readouterr().out)
+    block = json.loads(passport.read_text())["assembly"]
+    assert figure["figure_mps2"] == pytest.approx(block["vector_error"]["paper_figure_mps2"],
+                                                  rel=1e-12)
+    # the firmware's header, compiled, gives what harness compensate gives for this passport
+    assert main(["export", str(passport), "--format", "c-header"]) == 0
+    exe = build_program(tmp_path, capsys.readouterr().out)
+    order = block["axes_order"]
+    codes = np.random.default_rng(3).integers(-32768, 32768, size=(500, len(order)))
+    done = subprocess.run([str(exe)], input="\n".join(" ".join(map(str, r)) for r in codes),
+                          capture_output=True, text=True, timeout=60, check=True)
+    csv_path = tmp_path / "codes.csv"
+    csv_path.write_text(",".join(order) + "\n" + "\n".join(",".join(map(str, r))
+                                                         for r in codes) + "\n")
+    assert main(["compensate", str(passport), str(csv_path), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    a_py = np.array([[r["ax_mps2"], r["ay_mps2"], r["az_mps2"]] for r in rows])
+    np.testing.assert_allclose(np.loadtxt(done.stdout.splitlines()), a_py, rtol=0,
+                               atol=1e-4)
 
 
 def test_remounts_are_asked_of_the_operator_and_a_refusal_stops_the_lot(tmp_path: Path) -> None:
