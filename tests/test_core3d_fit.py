@@ -178,7 +178,7 @@ def test_fit_axes_over_an_assembly() -> None:
         assert r.axis == a.name
         assert r.angle_to_deg(a.vector) < 1e-9 and abs(r.k_mps2_per_code / k - 1) < 1e-9
     d = results[0].to_dict()
-    assert d["axis"] == "1" and d["covariance"]["names"] == ["w_x", "w_y", "w_z", "c"]
+    assert d["axis"] == "S1" and d["covariance"]["names"] == ["w_x", "w_y", "w_z", "c"]
 
 
 def test_plan_of_the_paper_with_the_third_axis_brought_in_by_tilt_x() -> None:
