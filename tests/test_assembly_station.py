@@ -30,7 +30,8 @@ from tests.assembly_station import run_assembly_plate, truth_codes, z_scores
 from tests.journal_helpers import new_signer
 from tests.test_export import build_program
 
-pytestmark = pytest.mark.xdist_group("assembly_station")
+#: the tests that share the module's simulated plate run in one worker (tests/conftest.py)
+SHARED_PLATE = pytest.mark.xdist_group("assembly_station_plate")
 
 
 @pytest.mark.parametrize(("assembly", "stage"), [("orthogonal-4", "zaber-ascii"),
@@ -119,6 +120,7 @@ def plate(tmp_path_factory: pytest.TempPathFactory) -> object:
     return run_assembly_plate(tmp_path_factory.mktemp("plate"), n_units=8, seed=11)
 
 
+@SHARED_PLATE
 def test_reported_uncertainties_cover_the_truth(plate: object) -> None:
     # 8 assemblies × 4 axes × (bias, scale error, two direction tilts): 128 numbers; the
     # benchmark (benchmarks/bench_assembly.py) runs 200 assemblies for the 95 % ± 2 % figure
@@ -130,6 +132,7 @@ def test_reported_uncertainties_cover_the_truth(plate: object) -> None:
     assert abs(float(np.mean(z))) <= 3.0 / math.sqrt(z.size) * 1.5
 
 
+@SHARED_PLATE
 def test_the_passports_compensation_beats_the_nominal_and_matches_its_prediction(
         plate: object) -> None:
     realized2, predicted2 = [], []
@@ -156,6 +159,7 @@ def test_the_passports_compensation_beats_the_nominal_and_matches_its_prediction
     assert 0.6 <= ratio <= 1.6, ratio
 
 
+@SHARED_PLATE
 def test_the_block_rebuilds_its_own_compensation(plate: object) -> None:
     block = plate.outcomes[0].passport["assembly"]  # type: ignore[attr-defined]
     order = block["axes_order"]
