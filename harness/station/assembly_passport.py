@@ -193,12 +193,18 @@ def _entry(fit: Fit3DResult, nominal: np.ndarray) -> dict[str, Any]:
     }
 
 
-def predicted_vector_error_mps2(comp: Compensation, g_mps2: float) -> float:
-    """RMS over orientations uniform on the sphere of √trace of the parameters' covariance of
-    f̂ at f = g·u (m/s²; see the module's docstring)."""
+def mean_parameter_covariance_mps2(comp: Compensation, g_mps2: float) -> np.ndarray:
+    """The parameters' first-order covariance of f̂ ((m/s²)², 3×3) averaged over orientations
+    uniform on the sphere, f = g·u (see the module's docstring)."""
     dirs = uniform_directions(PREDICTION_DIRECTIONS, PREDICTION_SEED) * g_mps2
-    traces = [float(np.trace(comp.parameter_covariance_mps2(f))) for f in dirs]
-    return math.sqrt(float(np.mean(traces)))
+    return np.asarray(np.mean([comp.parameter_covariance_mps2(f) for f in dirs], axis=0),
+                      dtype=np.float64)
+
+
+def predicted_vector_error_mps2(comp: Compensation, g_mps2: float) -> float:
+    """RMS over orientations uniform on the sphere of the f̂ error the parameters leave:
+    √trace of :func:`mean_parameter_covariance_mps2` (m/s²)."""
+    return math.sqrt(float(np.trace(mean_parameter_covariance_mps2(comp, g_mps2))))
 
 
 def assembly_outcome(journal: Journal, assembly: Assembly, spec: ProductSpec, g_mps2: float,
@@ -311,6 +317,12 @@ def assembly_outcome(journal: Journal, assembly: Assembly, spec: ProductSpec, g_
             "offset_mps2": [float(v) for v in comp.offset_mps2],
             "noise_covariance_mps2": [[float(v) for v in row]
                                       for row in comp.noise_covariance_mps2],
+            # the predicted covariance of f̂ beyond one reading's noise: the passport's own
+            # parameter errors, averaged over orientations (at a given f: the block's
+            # parameter_covariance per axis, docs/compensation.md)
+            "parameter_covariance_mean_mps2": [[float(v) for v in row]
+                                               for row in mean_parameter_covariance_mps2(
+                                                   comp, g_mps2)],
         },
         "vector_error": {
             "predicted_rms_mps2": predicted_vector_error_mps2(comp, g_mps2),
