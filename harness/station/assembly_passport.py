@@ -40,6 +40,7 @@ from harness.core.frames import specific_force, uniform_directions
 from harness.core.layout import assembly_vector_error, measured_axis_error_mps2
 from harness.station.config import ProductSpec
 from harness.station.decision import (
+    ON_TARGET_TOLERANCE_DEG,
     Check,
     RunCompleteness,
     _at_least,
@@ -53,7 +54,6 @@ from harness.station.journal import Journal
 PREDICTION_DIRECTIONS = 2000
 PREDICTION_SEED = 20240614
 ASSEMBLY_CHECK_AXIS = "assembly"
-ON_TARGET_TOLERANCE_DEG = 0.05
 
 
 @dataclass(frozen=True)
@@ -87,23 +87,8 @@ def run_rows(journal: Journal, names: Sequence[str]) -> list[RunRows]:
     plan = start["plan"]
     holdout = plan.get("holdout") or []
     runs = int(plan["runs"])
-    attempts: dict[int, list[dict[str, Any]]] = {}
-    mounting_of: dict[int, str] = {}
-    current: int | None = None
-    completed: set[int] = set()
-    for rec in journal.records:
-        if rec["type"] == "run_start":
-            current = int(rec["run"])
-            attempts[current] = []
-            mounting_of[current] = str(rec["mounting"])
-            completed.discard(current)
-        elif rec["type"] == "position" and current is not None and rec["run"] == current:
-            attempts[current].append(rec)
-        elif rec["type"] == "run_end":
-            completed.add(int(rec["run"]))
     out: list[RunRows] = []
-    for run in sorted(completed):
-        positions = attempts.get(run, [])
+    for run, (mounting, positions) in journal.run_positions().items():
         planned = len(plan["angles_deg"]) if run < runs else \
             len(holdout[run - runs]["angles_deg"])
         angle = np.array([float(p["readback_deg"]) for p in positions])
@@ -115,7 +100,7 @@ def run_rows(journal: Journal, names: Sequence[str]) -> list[RunRows]:
         comp = tuple(RunCompleteness(run + 1, planned, len(positions),
                                      sum(int(p["channels"][n]["saturated"]) for p in positions),
                                      off) for n in names)
-        out.append(RunRows(run, mounting_of[run], run >= runs, angle,
+        out.append(RunRows(run, mounting, run >= runs, angle,
                            code.reshape(len(positions), len(names)),
                            count.reshape(len(positions), len(names)),
                            std.reshape(len(positions), len(names)), comp))

@@ -29,6 +29,9 @@ COMPENSATION_FLOOR_FACTOR = 2.0
 FAIL = "fail"
 
 
+#: A read-back angle further than this from the commanded one marks the position off target.
+ON_TARGET_TOLERANCE_DEG = 0.05
+
 @dataclass(frozen=True)
 class Check:
     """One acceptance check of one axis; ``value`` and ``limit`` in ``unit``."""

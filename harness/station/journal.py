@@ -136,6 +136,23 @@ class Journal:
     def completed_runs(self) -> list[int]:
         return [int(r["run"]) for r in self.of_type("run_end")]
 
+    def run_positions(self) -> dict[int, tuple[str, list[dict[str, Any]]]]:
+        """Every completed run (by run index, in order): its mounting and the position records
+        of its last attempt (a resumed run starts again at its ``run_start``)."""
+        attempts: dict[int, tuple[str, list[dict[str, Any]]]] = {}
+        current: int | None = None
+        completed: set[int] = set()
+        for rec in self.records:
+            if rec["type"] == "run_start":
+                current = int(rec["run"])
+                attempts[current] = (str(rec["mounting"]), [])
+                completed.discard(current)
+            elif rec["type"] == "position" and current is not None and rec["run"] == current:
+                attempts[current][1].append(rec)
+            elif rec["type"] == "run_end":
+                completed.add(int(rec["run"]))
+        return {run: attempts.get(run, ("A", [])) for run in sorted(completed)}
+
 
 def _check_record(path: str, line: int, rec: Any, seq: int, prev: str) -> None:
     if not isinstance(rec, dict):

@@ -16,6 +16,7 @@ from harness.core.errors import HarnessError
 from harness.station.assembly_passport import assembly_outcome, journal_assembly
 from harness.station.config import ProductSpec, spec_from_text
 from harness.station.decision import (
+    ON_TARGET_TOLERANCE_DEG,
     Check,
     RunCompleteness,
     analysis_checks,
@@ -27,8 +28,6 @@ from harness.station.journal import Journal, JournalError
 
 SCHEMA_VERSION = "2.0"
 VERDICTS = ("PASS", "FAIL", "ERROR", "INCOMPLETE")
-#: A read-back angle further than this from the commanded one marks the position off target.
-ON_TARGET_TOLERANCE_DEG = 0.05
 
 
 @dataclass(frozen=True)
@@ -45,27 +44,15 @@ def axis_data(journal: Journal) -> dict[str, AxisData]:
     start = journal.start
     axes = start["axes"]
     planned = len(start["plan"]["angles_deg"])
-    attempts: dict[int, list[dict[str, Any]]] = {}
-    current: int | None = None
-    completed: set[int] = set()
-    for rec in journal.records:
-        if rec["type"] == "run_start":
-            current = int(rec["run"])
-            attempts[current] = []
-            completed.discard(current)
-        elif rec["type"] == "position" and current is not None and rec["run"] == current:
-            attempts[current].append(rec)
-        elif rec["type"] == "run_end":
-            completed.add(int(rec["run"]))
     # held-out blocks (runs after the plan's) are the assembly's, never an axis's fit data
-    completed = {r for r in completed if r < int(start["plan"]["runs"])}
+    done = {run: positions for run, (_, positions) in journal.run_positions().items()
+            if run < int(start["plan"]["runs"])}
     mountings = start["plan"]["mountings"]
     out: dict[str, AxisData] = {}
     for name, ax in axes.items():
         runs: list[RunData] = []
         comp: list[RunCompleteness] = []
-        for run in sorted(completed):
-            positions = attempts.get(run, [])
+        for run, positions in done.items():
             mounting = mountings[run % len(mountings)]
             angles, codes, stds, ts = [], [], [], []
             saturated = off = 0
