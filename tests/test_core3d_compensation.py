@@ -151,3 +151,13 @@ def test_bad_inputs(kwargs: dict[str, object], message: str) -> None:
         comp.parameter_covariance_mps2(np.zeros(3))
     with pytest.raises(InputError, match="expected 4 per reading"):
         comp.apply(np.zeros(3))
+
+
+def test_row_variances_are_the_diagonal_of_the_covariance_at_each_force() -> None:
+    rng = np.random.default_rng(4)
+    covs = [np.diag(rng.uniform(1e-8, 1e-6, 4)) for _ in range(4)]
+    comp = C.compensation(rng.normal(size=(4, 3)), rng.normal(size=4), [1.0, 2.0, 1.5, 0.7],
+                          parameter_covariances=covs)
+    f = rng.normal(size=(7, 3)) * 9.8
+    want = np.array([np.diag(comp.covariance_mps2(row)) for row in f])
+    np.testing.assert_allclose(comp.variances_mps2(f), want, rtol=1e-12)

@@ -86,6 +86,23 @@ class Compensation:
         return np.asarray((m * v) @ m.T, dtype=np.float64)
 
 
+    def variances_mps2(self, f_mps2: npt.ArrayLike) -> FloatArray:
+        """The diagonal of :meth:`covariance_mps2` for many specific forces at once: (m, 3)
+        variances in (m/s²)² for f (m, 3) in m/s² (noise plus the parameters' part)."""
+        if self.parameter_covariances is None:
+            raise InputError("this compensation carries no parameter covariances")
+        f = np.atleast_2d(np.asarray(f_mps2, dtype=np.float64))
+        if f.ndim != 2 or f.shape[1] != 3 or not np.all(np.isfinite(f)):
+            raise InputError(f"f_mps2: expected finite rows of 3 components (m/s²), got shape "
+                             f"{f.shape}")
+        x = np.column_stack([f, np.ones(f.shape[0])])  # [fᵀ, 1] per row
+        # v[r, i] = x_r·Σ_i·x_r: the variance of axis i's predicted code at row r
+        v = np.stack([np.einsum("rj,jk,rk->r", x, cov, x) for cov in self.parameter_covariances],
+                     axis=1)
+        return np.asarray(np.diag(self.noise_covariance_mps2)[None, :]
+                          + v @ (self.matrix_mps2_per_code**2).T, dtype=np.float64)
+
+
 def _matrix(name: str, value: npt.ArrayLike, shape: tuple[int, ...]) -> FloatArray:
     try:
         arr = np.asarray(value, dtype=np.float64)

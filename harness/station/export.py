@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from harness.core.compensation import Compensation
 from harness.core.errors import HarnessError, InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -67,11 +68,11 @@ class PassportRefused(HarnessError):
 class PassportCompensation:
     """The compensation a passport's ``assembly`` block describes, with the passport's identity.
 
-    ``matrix_mps2_per_code`` (3×n), ``offset_mps2`` (3) and ``noise_covariance_mps2`` (3×3,
-    (m/s²)²) are the block's ``compensation``; ``w`` (n×3, codes per m/s²), ``c`` (n, codes),
-    ``noise_code_std`` (n, codes) and ``parameter_covariances`` (n of 4×4, order w_x, w_y, w_z,
-    c) its axes' models, in ``axes_order``; ``g_mps2`` the local gravity the passport used;
-    ``passport_sha256`` the seal's digest of the passport."""
+    ``compensation`` holds the block's numbers as stored (:class:`harness.core.compensation.
+    Compensation`: the matrix (3×n), offset (3) and noise covariance ((m/s²)²) of its
+    ``compensation``, and its axes' models w (n×3, codes per m/s²), c (n, codes), noise (n,
+    codes) and (w, c) covariances, in ``axes_order``); ``g_mps2`` the local gravity the passport
+    used; ``passport_sha256`` the seal's digest of the passport."""
 
     unit: str
     lot: str
@@ -82,37 +83,36 @@ class PassportCompensation:
     assembly_name: str
     axes_order: tuple[str, ...]
     g_mps2: float
-    matrix_mps2_per_code: FloatArray
-    offset_mps2: FloatArray
-    noise_covariance_mps2: FloatArray
-    w: FloatArray
-    c: FloatArray
-    noise_code_std: FloatArray
-    parameter_covariances: tuple[FloatArray, ...]
+    compensation: Compensation
 
     @property
     def n_axes(self) -> int:
         return len(self.axes_order)
 
+    @property
+    def matrix_mps2_per_code(self) -> FloatArray:
+        return self.compensation.matrix_mps2_per_code
+
+    @property
+    def offset_mps2(self) -> FloatArray:
+        return self.compensation.offset_mps2
+
+    @property
+    def noise_covariance_mps2(self) -> FloatArray:
+        return self.compensation.noise_covariance_mps2
+
     def apply(self, codes: npt.ArrayLike) -> FloatArray:
         """f̂ (m, 3) in m/s² from codes (m, n) in ``axes_order``."""
         n = np.atleast_2d(np.asarray(codes, dtype=np.float64))
-        if n.ndim != 2 or n.shape[1] != self.n_axes:
-            raise InputError(f"codes: expected {self.n_axes} per reading (axes "
+        if n.ndim != 2:
+            raise InputError(f"codes: expected rows of {self.n_axes} (axes "
                              f"{', '.join(self.axes_order)}), got shape {n.shape}")
-        return np.asarray(n @ self.matrix_mps2_per_code.T + self.offset_mps2, dtype=np.float64)
+        return self.compensation.apply(n)
 
     def standard_uncertainty_mps2(self, f_mps2: npt.ArrayLike) -> FloatArray:
         """Standard uncertainty (m, 3) in m/s² of one compensated reading per row of f̂ (m, 3):
         the noise covariance's diagonal plus the parameter covariance's at f = f̂."""
-        f = np.atleast_2d(np.asarray(f_mps2, dtype=np.float64))
-        if f.ndim != 2 or f.shape[1] != 3:
-            raise InputError(f"f_mps2: expected rows of 3 components, got shape {f.shape}")
-        x = np.column_stack([f, np.ones(f.shape[0])])  # [fᵀ, 1] per reading
-        # v[r, i] = x_r·Σ_i·x_r: the variance of axis i's predicted code at reading r
-        v = np.stack([np.einsum("rj,jk,rk->r", x, cov, x) for cov in self.parameter_covariances],
-                     axis=1)
-        var = np.diag(self.noise_covariance_mps2)[None, :] + v @ (self.matrix_mps2_per_code**2).T
+        var = self.compensation.variances_mps2(f_mps2)
         return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
 
 
@@ -229,9 +229,10 @@ def read_compensation(doc: Any, source: str) -> PassportCompensation:
     return PassportCompensation(
         unit=str(top["unit"]), lot=str(top["lot"]), attempt=attempt,
         product=str(top["product"]), verdict=str(top["verdict"]), passport_sha256=sha,
-        assembly_name=name, axes_order=tuple(order), g_mps2=float(g), matrix_mps2_per_code=m,
-        offset_mps2=o, noise_covariance_mps2=noise_cov, w=w, c=c, noise_code_std=sig,
-        parameter_covariances=tuple(covs))
+        assembly_name=name, axes_order=tuple(order), g_mps2=float(g),
+        compensation=Compensation(axes=tuple(order), matrix_mps2_per_code=m, offset_mps2=o,
+                                  noise_covariance_mps2=noise_cov, w=w, c=c,
+                                  noise_code_std=sig, parameter_covariances=tuple(covs)))
 
 
 def _check_consistent(where: str, m: FloatArray, o: FloatArray, w: FloatArray, c: FloatArray
