@@ -66,6 +66,11 @@ def test_assemblies_pass_through_harness_accept_with_remount_prompts(
     assert [bool(s.get("holdout")) for s in starts] == [False] * 4 + [True] * 2
     assert main(["verify", str(reports / "L")]) == 0
     capsys.readouterr()
+    # the pages show the assembly and its axes' numbers, every axis PASS
+    page = (reports / "L" / "SIM-0001.html").read_text()
+    assert f"Assembly {assembly}" in page and "held-out orientations" in page
+    lot = (reports / "L" / "index.html").read_text()
+    assert "<td class='PASS'>PASS</td>" in lot and "class='FAIL'" not in lot
     passport = reports / "L" / "SIM-0001.passport.json"
     # the paper's figure for the measured layout: layout evaluate --passport gives the
     # passport's own

@@ -71,9 +71,23 @@ def axis_verdict(doc: Mapping[str, Any], entry: Mapping[str, Any]) -> str:
     never reached (no pooled result) of an ERROR/INCOMPLETE unit carries the unit's verdict."""
     if any(c["verdict"] != "pass" for c in entry["checks"]):
         return "FAIL"
-    if "pooled" not in entry:
+    if "pooled" not in entry and "fit3d" not in entry:
         return str(doc["verdict"]) if doc["verdict"] in ("ERROR", "INCOMPLETE") else "FAIL"
     return "PASS"
+
+
+def pooled_numbers(entry: Mapping[str, Any]) -> dict[str, Any] | None:
+    """An axis's pooled numbers by the per-axis names: a 3-D axis's fit gives bias and scale
+    error, and its direction's angle from nominal stands for the misalignment."""
+    if "pooled" in entry:
+        return dict(entry["pooled"])
+    fit = entry.get("fit3d")
+    if not isinstance(fit, Mapping):
+        return None
+    p = dict(fit["pooled"])
+    p["misalignment_deg"] = p["direction_error_deg"]
+    p["misalignment_deg_u"] = p["direction_u_deg"]
+    return p
 
 
 def failing_checks(doc: Mapping[str, Any]) -> list[tuple[str, dict[str, Any]]]:
@@ -430,7 +444,7 @@ def _lot_rows(d: Mapping[str, Any], unit: str, current: tuple[int, int],
     axes = list(d["axes"].items())
     rows = []
     for i, (axis, entry) in enumerate(axes):
-        p = entry.get("pooled")
+        p = pooled_numbers(entry)
         vals = "".join(f"<td>{DASH if p is None else measured(p[n], p[n + '_u'])}</td>"
                        for n, _, _ in PARAMETERS)
         failed = ", ".join(
