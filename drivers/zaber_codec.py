@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from drivers.errors import ProtocolError
 
@@ -120,20 +120,25 @@ def describe_flag(flag: str) -> str:
 @dataclass(frozen=True)
 class Command:
     """A command line as the device sees it. ``device`` 0 addresses every device on the chain
-    and ``axis`` 0 the whole device; ``checksum`` is the LRC the line carried (None: none)."""
+    and ``axis`` 0 the whole device; ``checksum`` is the LRC the line carried (None: none);
+    ``id_text`` is the message id as written (``'01'`` for ``/1 0 01 get pos``), which the
+    reply echoes (left out of comparisons: ``01`` and ``1`` are the same id)."""
 
     device: int
     axis: int
     message_id: int | None
     data: str
     checksum: int | None = None
+    id_text: str | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
 class Response:
     """An ``@`` reply. ``warning`` is the highest-priority active flag (None for ``--``);
     ``data`` is ``'0'`` for nothing, the reject reason for RJ, the value(s) otherwise;
-    ``continued`` marks a packet whose data continues on ``#`` lines."""
+    ``continued`` marks a packet whose data continues on ``#`` lines; ``id_text`` is the id
+    as written (None: ``str(message_id)``), so that a device echoes a zero-padded id as it
+    was sent (left out of comparisons)."""
 
     device: int
     axis: int
@@ -144,6 +149,7 @@ class Response:
     data: str
     continued: bool = False
     checksummed: bool = False
+    id_text: str | None = field(default=None, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -154,7 +160,7 @@ class Response:
 class Info:
     """A ``#`` info line following a reply. A first data token of one or two digits is read
     as the message id (the grammar is ambiguous there; Zaber adds the id when the command had
-    one)."""
+    one). ``id_text`` as for :class:`Response`."""
 
     device: int
     axis: int
@@ -162,6 +168,7 @@ class Info:
     data: str
     continued: bool = False
     checksummed: bool = False
+    id_text: str | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -224,7 +231,7 @@ def encode_line(message: Message) -> bytes:
     head = f"{message.device:02d} {message.axis}"
     if isinstance(message, Response):
         if message.message_id is not None:
-            head += f" {message.message_id}"
+            head += f" {_id_text(message.message_id, message.id_text)}"
         fields = [head, "RJ" if message.rejected else "OK", "BUSY" if message.busy else "IDLE",
                   _warn_text(message.warning)]
         if message.data:
@@ -233,7 +240,7 @@ def encode_line(message: Message) -> bytes:
         return _seal("@", body, message.checksummed, "\r\n")
     if isinstance(message, Info):
         if message.message_id is not None:
-            head += f" {message.message_id}"
+            head += f" {_id_text(message.message_id, message.id_text)}"
         body = f"{head} {message.data}" if message.data else head
         body += "\\" if message.continued else ""
         return _seal("#", body, message.checksummed, "\r\n")
@@ -241,6 +248,15 @@ def encode_line(message: Message) -> bytes:
     if message.data:
         fields.append(message.data)
     return _seal("!", " ".join(fields), message.checksummed, "\r\n")
+
+
+def _id_text(message_id: int, id_text: str | None) -> str:
+    """The id field of a device line: ``id_text`` as the command wrote it, else the number."""
+    if id_text is None:
+        return str(message_id)
+    if not (1 <= len(id_text) <= 2 and id_text.isdigit() and int(id_text) == message_id):
+        raise ValueError(f"id_text {id_text!r}: expected 1-2 digits spelling {message_id}")
+    return id_text
 
 
 def _warn_text(flag: str | None) -> str:
@@ -312,11 +328,11 @@ def parse_line(line: bytes, *, device_name: str = _DEVICE_NAME) -> Message:
                         message_id=None if m["id"] is None else int(m["id"]),
                         rejected=m["flag"] == "RJ", busy=m["status"] == "BUSY",
                         warning=None if warn == "--" else warn, data=data,
-                        continued=continued, checksummed=checksummed)
+                        continued=continued, checksummed=checksummed, id_text=m["id"])
     if lead == "#":
         return Info(device=device, axis=axis,
                     message_id=None if m["id"] is None else int(m["id"]), data=data,
-                    continued=continued, checksummed=checksummed)
+                    continued=continued, checksummed=checksummed, id_text=m["id"])
     if continued:
         raise ProtocolError(device_name, f"continuation marker on an alert: {line!r}")
     warn = m["warn"]
@@ -344,16 +360,17 @@ def parse_command(line: bytes, *, device_name: str = "zaber-ascii device") -> Co
         if checksum != lrc(body.encode("ascii")):
             raise ProtocolError(device_name, f"bad checksum in {line!r}")
     tokens = body.split()
-    numbers: list[int] = []
+    numbers: list[str] = []
     while tokens and len(numbers) < 3 and tokens[0].isdigit():
         if len(numbers) == 2 and len(tokens[0]) > 2:
             break  # a third number of 3+ digits is data, not a message id
-        numbers.append(int(tokens.pop(0)))
-    device = numbers[0] if numbers else 0
-    axis = numbers[1] if len(numbers) > 1 else 0
-    message_id = numbers[2] if len(numbers) > 2 else None
-    return Command(device=device, axis=axis, message_id=message_id, data=" ".join(tokens),
-                   checksum=checksum)
+        numbers.append(tokens.pop(0))
+    device = int(numbers[0]) if numbers else 0
+    axis = int(numbers[1]) if len(numbers) > 1 else 0
+    id_text = numbers[2] if len(numbers) > 2 else None
+    return Command(device=device, axis=axis,
+                   message_id=None if id_text is None else int(id_text),
+                   data=" ".join(tokens), checksum=checksum, id_text=id_text)
 
 
 def parse_warnings(data: str, *, device_name: str = _DEVICE_NAME) -> frozenset[str]:

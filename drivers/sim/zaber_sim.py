@@ -8,14 +8,28 @@ the true angle is published to the :class:`~drivers.sim.world.World`.
 
 Grammar (reference/hardware.md §1.2): device addressing (device 0 = every device; this one
 answers with its own address), axis 0 = the device, axis 1 = the stage, any other axis →
-``RJ ... BADAXIS``; message ids echoed; a command's LRC verified (a bad one is dropped silently,
-as the device does) and replies carrying an LRC when the command did [M]. Commands: the empty
-status poll, ``home``, ``move abs|rel <int>``, ``move min|max``, ``stop``, ``estop``,
-``warnings [clear]``, ``get``/``set`` of ``pos``, ``encoder.pos`` (get), ``maxspeed``,
-``limit.min``, ``limit.max``, ``deviceid``, ``system.serial``, ``version`` (the last three are
-device settings: axis 0 only, else ``RJ ... DEVICEONLY`` [M]; read-only: ``set`` →
-``BADCOMMAND`` [M]). Unknown commands → ``RJ IDLE -- BADCOMMAND`` [R]; bad values, or a target
-beyond the limits → ``BADDATA`` [M].
+``RJ ... BADAXIS``; message ids echoed as written (``/1 0 01 get pos`` → ``@01 0 01 ...``, the
+zero-padded form Zaber's own library sends); a command's LRC verified (a bad one is dropped
+silently, as the device does) and replies carrying an LRC when the command did, or always with
+``comm.checksum 1`` [M]. Unknown commands and settings → ``RJ IDLE -- BADCOMMAND`` [R]; bad
+values, or a target beyond the limits → ``BADDATA`` [M].
+
+Commands: the empty status poll, ``home``, ``move abs|rel <int>``, ``move min|max``,
+``move vel <int>`` (runs at that speed, in ``maxspeed`` units, towards the limit in its
+direction and stops there; ``move vel 0`` is a stop), ``stop``, ``estop``,
+``warnings [clear]``, ``get <setting>...`` (up to ``get.settings.max`` settings, one value
+each, in the order asked; FW 7.x) and ``set <setting> <value>``.
+
+Settings (:data:`DEVICE_SETTINGS`, :data:`AXIS_SETTINGS`), the FW 7.x names a device reports
+when Zaber's own library detects it and moves an axis in native units. Device settings are
+read on axis 0 only (another axis → ``RJ ... DEVICEONLY`` [M]); axis settings read on axis 0
+answer one value per axis (one here) and a ``set`` on axis 0 sets every axis [M]. Read-only
+settings refuse ``set`` with ``BADCOMMAND`` [M]. Units are the device's native ones:
+positions and limits in microsteps, ``maxspeed`` and ``move vel`` in microsteps/s × 1.6384,
+``accel`` in microsteps/s² × 1.6384 / 10000 [M], ``system.current`` in A, ``system.voltage``
+in V. ``encoder.pos`` exists only on a device built with an encoder (``has_encoder``). The
+identity values (device id, serial numbers, build number, packet sizes) are illustrative,
+not a real product's.
 
 Before homing ``WR`` is active and the position counter counts from where the stage was at power
 on (``power_on_deg``); homing runs to the home sensor at true 0° and zeroes the counter.
@@ -32,7 +46,7 @@ from __future__ import annotations
 import collections
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from drivers.base import Clock
 from drivers.errors import ProtocolError
@@ -72,8 +86,36 @@ _MOVE_FAULTS = ("stall", "limit_switch")
 _DEFAULT_FLAG = {"stall": "FS", "limit_switch": "FE"}
 #: Flags that a movement command or ``warnings clear`` resets [M].
 _MOTION_FLAGS = frozenset({"FS", "FE", "WS", "WL", "WM", "NI"})
-_DEVICE_SETTINGS = ("deviceid", "system.serial", "version")
-_AXIS_SETTINGS = ("pos", "encoder.pos", "maxspeed", "limit.min", "limit.max")
+#: FW6/FW7 acceleration unit [M]: ``accel`` data = microsteps per second² × 1.6384 / 10000.
+ACCEL_UNITS_PER_STEP_S2 = 1.6384 / 10000
+
+#: Device-scope settings (axis 0): name → writable. Values: ``ZaberSimulator`` docstring.
+DEVICE_SETTINGS: dict[str, bool] = {
+    "deviceid": False, "system.serial": False, "version": False, "version.build": False,
+    "device.hw.modified": False, "system.axiscount": False, "comm.address": False,
+    "comm.packet.size.max": False, "comm.command.packets.max": False,
+    "comm.word.size.max": False, "get.settings.max": False, "system.current": False,
+    "system.voltage": False, "system.temperature": False, "comm.alert": True,
+    "comm.checksum": True, "system.access": True,
+}
+#: Axis-scope settings: name → writable (``encoder.pos`` only with ``has_encoder``).
+AXIS_SETTINGS: dict[str, bool] = {
+    "pos": True, "encoder.pos": False, "maxspeed": True, "accel": True, "limit.min": True,
+    "limit.max": True, "limit.home.pos": False, "resolution": False, "peripheralid": False,
+    "peripheral.serial": False, "peripheral.hw.modified": False,
+}
+#: Packet limits a FW 7.x device reports, and this one keeps [M]: the longest command line,
+#: packets per command, longest word, settings per ``get``.
+PACKET_SIZE_MAX = 80
+COMMAND_PACKETS_MAX = 10
+WORD_SIZE_MAX = 20
+GET_SETTINGS_MAX = 16
+#: Illustrative electrical readings [M]: supply voltage, V; current drawn at rest and while
+#: the motor turns, A.
+_SUPPLY_V = 24.0
+_CURRENT_IDLE_A = 0.25
+_CURRENT_MOVING_A = 0.62
+_TEMPERATURE_C = 36.5
 
 
 @dataclass(frozen=True)
@@ -168,8 +210,14 @@ class ZaberSimulator:
     :param power_on_deg: true angle at power on, degrees (an unhomed counter reads 0 there).
     :param alerts: send ``!`` alerts when a motion ends (``comm.alert 1``); they go out in
         front of the next reply, since this simulator speaks only when spoken to.
-    :param device_id, serial_number, firmware: what ``get deviceid`` / ``system.serial`` /
-        ``version`` return (illustrative values).
+    :param device_id, serial_number, firmware, build: what ``get deviceid`` /
+        ``system.serial`` / ``version`` / ``version.build`` return (illustrative values).
+    :param resolution: microsteps per full step (``get resolution``).
+    :param has_encoder: the axis has an encoder, so ``get encoder.pos`` answers (the
+        simulated encoder reads the true position, in microsteps, from the same zero as
+        ``pos``).
+    :param peripheral_id, peripheral_serial: ``get peripheralid`` / ``peripheral.serial``
+        of the axis (0: an integrated device, whose stage is built in [M]).
     """
 
     def __init__(self, clock: Clock, world: World | None = None, *, device: int = 1,
@@ -178,7 +226,9 @@ class ZaberSimulator:
                  accel_deg_s2: float | None = 120.0, settle_s: float = 0.05,
                  homed: bool = False, power_on_deg: float = 0.0, alerts: bool = False,
                  device_id: int = 50081, serial_number: int = 12345,
-                 firmware: str = "7.38") -> None:
+                 firmware: str = "7.38", build: int = 18193, resolution: int = 64,
+                 has_encoder: bool = True, peripheral_id: int = 0,
+                 peripheral_serial: int = 0) -> None:
         if not 1 <= device <= 99:
             raise ValueError(f"device {device}: expected 1..99")
         if not deg_per_step > 0:
@@ -196,9 +246,24 @@ class ZaberSimulator:
         self._homed = homed
         # counter = true microsteps − offset; the power-on position reads 0 until homing.
         self._offset = 0 if homed else round(power_on_deg / deg_per_step)
+        if not 1 <= resolution <= 256:
+            raise ValueError(f"resolution {resolution}: expected 1..256 microsteps per step")
         self._alerts = alerts
-        self._settings = {"deviceid": str(device_id), "system.serial": str(serial_number),
-                          "version": firmware}
+        self._checksum_always = False
+        self._has_encoder = has_encoder
+        self._fixed: dict[str, str] = {
+            "deviceid": str(device_id), "system.serial": str(serial_number),
+            "version": firmware, "version.build": str(build), "device.hw.modified": "0",
+            "system.axiscount": "1", "comm.address": str(device),
+            "comm.packet.size.max": str(PACKET_SIZE_MAX),
+            "comm.command.packets.max": str(COMMAND_PACKETS_MAX),
+            "comm.word.size.max": str(WORD_SIZE_MAX),
+            "get.settings.max": str(GET_SETTINGS_MAX), "system.access": "1",
+            "system.voltage": f"{_SUPPLY_V:.1f}", "system.temperature": f"{_TEMPERATURE_C:.1f}",
+            "limit.home.pos": "0", "resolution": str(resolution),
+            "peripheralid": str(peripheral_id), "peripheral.serial": str(peripheral_serial),
+            "peripheral.hw.modified": "0",
+        }
         self._latched: set[str] = set()
         self._faults: list[_Active] = []
         self._seen_traj: Trajectory | None = self._motion.trajectory
@@ -276,6 +341,8 @@ class ZaberSimulator:
             alerts = self._pending_alerts
             self._pending_alerts = []
             response = self._execute(cmd, now)
+            if cmd.id_text is not None:
+                response = replace(response, id_text=cmd.id_text)  # echoed as written
             self._tick_flag_faults()
             replies = [Reply(a) for a in alerts]
             return replies + self._deliver(encode_line(response))
@@ -346,8 +413,10 @@ class ZaberSimulator:
             data = "0"
             if not words:
                 pass
-            elif words[0] == "get" and len(words) == 2:
-                data = self._get(words[1], cmd.axis, now)
+            elif words[0] == "get" and len(words) >= 2:
+                if len(words) - 1 > GET_SETTINGS_MAX:
+                    raise _Reject("BADDATA")  # more than get.settings.max [M]
+                data = " ".join(self._get(name, cmd.axis, now) for name in words[1:])
             elif words[0] == "set" and len(words) == 3:
                 self._set(words[1], words[2], cmd.axis, now)
             elif words == ["home"]:
@@ -380,29 +449,61 @@ class ZaberSimulator:
             warning = highest_flag(self._flags())
         return Response(device=self.device, axis=cmd.axis, message_id=cmd.message_id,
                         rejected=rejected, busy=busy, warning=warning, data=data,
-                        checksummed=cmd.checksum is not None)
+                        checksummed=cmd.checksum is not None or self._checksum_always)
 
     def _get(self, name: str, axis: int, now: float) -> str:
-        if name in _DEVICE_SETTINGS:
+        """One setting's value as the device writes it."""
+        if name in DEVICE_SETTINGS:
             if axis != 0:
                 raise _Reject("DEVICEONLY")
-            return self._settings[name]
-        if name in ("pos", "encoder.pos"):
+            if name == "system.current":
+                moving = self._motion.state(now).moving
+                return f"{_CURRENT_MOVING_A if moving else _CURRENT_IDLE_A:.2f}"
+            if name == "comm.alert":
+                return "1" if self._alerts else "0"
+            if name == "comm.checksum":
+                return "1" if self._checksum_always else "0"
+            return self._fixed[name]
+        # An axis setting asked of axis 0 answers one value per axis: one axis here.
+        if name == "pos" or (name == "encoder.pos" and self._has_encoder):
             return str(self._counter(now))
         if name == "maxspeed":
             steps_s = self._motion.speed_deg_s / self.deg_per_step
             return str(round(steps_s * SPEED_UNITS_PER_STEP_S))
+        if name == "accel":
+            accel = self._motion.accel_deg_s2
+            # FW7 has no "infinite" acceleration; 0 stands for the constant-velocity model [M].
+            if accel is None:
+                return "0"
+            return str(max(1, round(accel / self.deg_per_step * ACCEL_UNITS_PER_STEP_S2)))
         if name == "limit.min":
             return str(self._limit_min)
         if name == "limit.max":
             return str(self._limit_max)
+        if name in AXIS_SETTINGS and name != "encoder.pos":
+            return self._fixed[name]
         raise _Reject("BADCOMMAND")
 
     def _set(self, name: str, text: str, axis: int, now: float) -> None:
-        if name in _DEVICE_SETTINGS or name == "encoder.pos":
-            raise _Reject("BADCOMMAND")  # read-only [M]
-        if name not in _AXIS_SETTINGS:
-            raise _Reject("BADCOMMAND")
+        """Set one setting (on axis 0, an axis setting is set on every axis: one here)."""
+        if name in DEVICE_SETTINGS:
+            if axis != 0:
+                raise _Reject("DEVICEONLY")
+            if not DEVICE_SETTINGS[name]:
+                raise _Reject("BADCOMMAND")  # read-only [M]
+            value = _int(text)
+            allowed = (1, 2) if name == "system.access" else (0, 1)
+            if value not in allowed:
+                raise _Reject("BADDATA")
+            if name == "comm.alert":
+                self._alerts = bool(value)
+            elif name == "comm.checksum":
+                self._checksum_always = bool(value)
+            else:
+                self._fixed[name] = str(value)
+            return
+        if not AXIS_SETTINGS.get(name, False):
+            raise _Reject("BADCOMMAND")  # unknown, or read-only [M]
         value = _int(text)
         if name == "pos":
             if self._motion.state(now).busy:
@@ -412,6 +513,11 @@ class ZaberSimulator:
             if value <= 0:
                 raise _Reject("BADDATA")
             self._motion.speed_deg_s = value / SPEED_UNITS_PER_STEP_S * self.deg_per_step
+        elif name == "accel":
+            if value < 0:
+                raise _Reject("BADDATA")
+            self._motion.accel_deg_s2 = (None if value == 0 else
+                                         value / ACCEL_UNITS_PER_STEP_S2 * self.deg_per_step)
         else:
             lo, hi = ((value, self._limit_max) if name == "limit.min"
                       else (self._limit_min, value))
@@ -434,6 +540,9 @@ class ZaberSimulator:
             # FIXME(open point, hardware.md §1.2): does FW7 reject moves while WR is active,
             # and with which reason? Modelled as BADDATA until confirmed on hardware.
             raise _Reject("BADDATA")
+        if len(args) == 2 and args[0] == "vel":
+            self._move_velocity(_int(args[1]), now)
+            return
         current = self._counter(now)
         if args == ["min"]:
             target = self._limit_min
@@ -450,6 +559,36 @@ class ZaberSimulator:
             return  # accepted, but the motor cannot turn; the F* flag tells why [M]
         self._latched -= _MOTION_FLAGS
         self._plan((target + self._offset) * self.deg_per_step, now)
+        self._seen_traj = None
+        self._update(now)
+
+    def _move_velocity(self, value: int, now: float) -> None:
+        """``move vel``: run at ``value`` (``maxspeed`` units, the sign is the direction)
+        towards the limit ahead, stopping there with the normal deceleration, no flag [M]."""
+        if abs(value) > int(self._fixed["resolution"]) * 16384:
+            raise _Reject("BADDATA")  # beyond the driver's top speed [M]
+        if value == 0:
+            # A movement command like any other (it clears the motion flags), ending in a
+            # decelerating stop that interrupts nothing, so no NI [M].
+            self._latched -= _MOTION_FLAGS
+            self._homing_traj = None
+            self._motion.stop("stop")
+            self._seen_traj = None
+            self._update(now)
+            return
+        speed_deg_s = abs(value) / SPEED_UNITS_PER_STEP_S * self.deg_per_step
+        if self._blocking_fault() is not None:
+            return  # accepted, but the motor cannot turn; the F* flag tells why [M]
+        self._latched -= _MOTION_FLAGS
+        end = self._limit_max if value > 0 else self._limit_min
+        cruise = self._motion.speed_deg_s
+        # The motion model plans with its cruise speed: lend it this speed for the one plan,
+        # so that ``maxspeed`` keeps its own value (as on the device).
+        self._motion.speed_deg_s = speed_deg_s
+        try:
+            self._plan((end + self._offset) * self.deg_per_step, now)
+        finally:
+            self._motion.speed_deg_s = cruise
         self._seen_traj = None
         self._update(now)
 
