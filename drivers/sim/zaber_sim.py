@@ -18,7 +18,8 @@ Commands: the empty status poll, ``home``, ``move abs|rel <int>``, ``move min|ma
 ``move vel <int>`` (runs at that speed, in ``maxspeed`` units, towards the limit in its
 direction and stops there; ``move vel 0`` is a stop), ``stop``, ``estop``,
 ``warnings [clear]``, ``get <setting>...`` (up to ``get.settings.max`` settings, one value
-each, in the order asked; FW 7.x) and ``set <setting> <value>``.
+each, in the order asked, ``NA`` for one the axis lacks; FW 7.x) and
+``set <setting> <value>``.
 
 Settings (:data:`DEVICE_SETTINGS`, :data:`AXIS_SETTINGS`), the FW 7.x names a device reports
 when Zaber's own library detects it and moves an axis in native units. Device settings are
@@ -108,7 +109,7 @@ AXIS_SETTINGS: dict[str, bool] = {
 #: packets per command, longest word, settings per ``get``.
 PACKET_SIZE_MAX = 80
 COMMAND_PACKETS_MAX = 10
-WORD_SIZE_MAX = 20
+WORD_SIZE_MAX = 32
 GET_SETTINGS_MAX = 16
 #: Illustrative electrical readings [M]: supply voltage, V; current drawn at rest and while
 #: the motor turns, A.
@@ -416,7 +417,7 @@ class ZaberSimulator:
             elif words[0] == "get" and len(words) >= 2:
                 if len(words) - 1 > GET_SETTINGS_MAX:
                     raise _Reject("BADDATA")  # more than get.settings.max [M]
-                data = " ".join(self._get(name, cmd.axis, now) for name in words[1:])
+                data = self._get_many(words[1:], cmd.axis, now)
             elif words[0] == "set" and len(words) == 3:
                 self._set(words[1], words[2], cmd.axis, now)
             elif words == ["home"]:
@@ -483,6 +484,33 @@ class ZaberSimulator:
         if name in AXIS_SETTINGS and name != "encoder.pos":
             return self._fixed[name]
         raise _Reject("BADCOMMAND")
+
+    def _get_many(self, words: list[str], axis: int, now: float) -> str:
+        """``get a b c``: one value per setting, in order. Sent to axis 0, a number among the
+        words selects the axis whose settings follow (``/1 0 get 1 maxspeed pos``: the form
+        Zaber's own library sends for a multi-setting read; not in the project's protocol
+        notes). A setting the axis lacks reads ``NA`` in its place when several are asked
+        (what that library documents, and the zproto reply example ``... 0.123 1.234 NA``
+        shows); asked alone it is rejected as usual."""
+        if len(words) == 1:
+            return self._get(words[0], axis, now)
+        values: list[str] = []
+        scope = axis
+        for word in words:
+            if word.isdigit():
+                if axis != 0:
+                    raise _Reject("BADDATA")  # an axis selector sent to an axis [M]
+                scope = int(word)
+                continue
+            try:
+                if scope not in (0, 1):
+                    raise _Reject("BADAXIS")
+                values.append(self._get(word, scope, now))
+            except _Reject:
+                values.append("NA")
+        if not values:
+            raise _Reject("BADCOMMAND")  # axis numbers, and no setting
+        return " ".join(values)
 
     def _set(self, name: str, text: str, axis: int, now: float) -> None:
         """Set one setting (on axis 0, an axis setting is set on every axis: one here)."""
