@@ -33,6 +33,31 @@ faults the drive with 0x8611), ``homing_error`` (statusword bit 13), ``no_ack`` 
 ignored), ``mode_ignored`` (0x6061 does not follow 0x6060), ``limit`` (narrower software
 position limits 0x607D; what happens at a limit is the constructor's ``limit_action``: ``clip``
 the target and set bit 11, or ``fault`` with 0x8612).
+
+CiA 301 communication:
+
+- NMT: the node sends its boot-up message (0x700 + id, data 0x00) when it joins the bus and
+  after every reset, and is then PRE-OPERATIONAL; start (1), stop (2), enter pre-operational
+  (128), reset node (129: the drive restarts at power-on values where the table stands, homing
+  lost) and reset communication (130: 0x1000-0x1FFF back to power-on values) act on it or on
+  all nodes (id 0). SDO is served in PRE-OPERATIONAL and OPERATIONAL, PDOs only in OPERATIONAL,
+  nothing but NMT in STOPPED.
+- Heartbeat: produced every 0x1017 ms (EDS default 100 ms; 0 stops it) in *real* time, because
+  a heartbeat consumer (a master's node guarding, canopen's ``wait_for_heartbeat``) measures
+  wall-clock time whatever station clock the drive runs on; data = the NMT state.
+- EMCY (0x80 + id): on entering FAULT the CiA 402 error code (0x603F) with the error register
+  0x1001; "error reset" (0x0000) when a fault reset clears it; 0x8210 for an RPDO too short for
+  its mapping. Not sent in STOPPED.
+- PDOs, read from the communication and mapping objects 0x1400/0x1600 (RPDO) and 0x1800/0x1A00
+  (TPDO) whenever they change: an RPDO of transmission type 254/255 acts on receipt (every
+  mapped object written at once, the controlword last), one of type 0-240 at the next SYNC; a
+  TPDO of type 1-240 is sent at every n-th SYNC (0x1005), type 0 at a SYNC when its data
+  changed, type 254/255 when its data changed (checked after every write, at every SYNC and
+  every ``event_tick_s`` of real time; inhibit time 0x1800:3, event timer 0x1800:5). Faults the
+  drive has are in its TPDOs; ``silent`` and ``slow`` act on SYNC and RPDO frames as on SDO
+  requests; ``abort`` is SDO only (a PDO cannot be aborted). RTR is not served.
+  ``pdo=False`` powers the node on with every PDO invalid (COB-ID bit 31): a drive without a
+  PDO mapping, which a master can only reach by SDO.
 """
 
 from __future__ import annotations
@@ -41,6 +66,7 @@ import math
 import os
 import struct
 import threading
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -83,6 +109,22 @@ FAULT_NAMES = ("silent", "slow", "abort", "fault", "stall", "homing_error", "no_
 """What :meth:`Cia402DriveSim.inject` accepts."""
 
 _REQUEST_ABORTED = 0x80  # SDO client command specifier of an abort frame
+
+# NMT states (the heartbeat's data byte) and commands (CiA 301).
+NMT_INITIALISING = 0x00
+NMT_STOPPED = 0x04
+NMT_OPERATIONAL = 0x05
+NMT_PRE_OPERATIONAL = 0x7F
+NMT_STATE_NAMES = {NMT_INITIALISING: "INITIALISING", NMT_STOPPED: "STOPPED",
+                   NMT_OPERATIONAL: "OPERATIONAL", NMT_PRE_OPERATIONAL: "PRE-OPERATIONAL"}
+_NMT_START, _NMT_STOP, _NMT_PRE_OP, _NMT_RESET_NODE, _NMT_RESET_COMM = 1, 2, 128, 129, 130
+
+EMCY_RESET = 0x0000  # error reset / no error
+EMCY_PDO_LENGTH = 0x8210  # PDO not processed due to length error
+
+_COB_INVALID = 1 << 31  # PDO COB-ID bit 31: the PDO does not exist / is not valid
+_PDO_COMM_RANGE = range(0x1400, 0x1C00)  # RPDO/TPDO communication and mapping objects
+_MAX_PDOS = 4  # the predefined connection set; the EDS defines two of each
 
 
 def unique_channel(prefix: str = "cia402") -> str:
@@ -253,6 +295,60 @@ class _GatedSdoServer(SdoServer):  # type: ignore[misc]
         self._timers.clear()
 
 
+class _SimNode(canopen.LocalNode):  # type: ignore[misc]
+    """canopen's local node, except that NMT commands go to ``on_nmt`` (the simulator's own NMT
+    state machine, which also produces the heartbeat): canopen's ``NmtSlave`` neither boots up
+    again after a reset nor follows 0x1017 in any station clock we choose."""
+
+    def __init__(self, node_id: int, od: canopen.ObjectDictionary,
+                 on_nmt: Callable[[int, bytearray, float], None]) -> None:
+        super().__init__(node_id, od)
+        self._write_callbacks.remove(self.nmt.on_write)
+        self._on_nmt = on_nmt
+
+    def associate_network(self, network: canopen.Network) -> None:
+        super().associate_network(network)
+        network.unsubscribe(0, self.nmt.on_command)
+        network.subscribe(0, self._on_nmt)
+
+    def remove_network(self) -> None:
+        if self.has_network():
+            self.network.unsubscribe(0, self._on_nmt)
+            self.network.subscribe(0, self.nmt.on_command)  # what canopen unsubscribes next
+        super().remove_network()
+
+
+@dataclass(frozen=True)
+class _PowerOn:
+    """What the drive's objects hold at power-on beyond the EDS (see the constructor)."""
+
+    serial_number: int
+    limits_deg: tuple[float, float] | None
+    pdo: bool
+    heartbeat_ms: int | None
+
+
+@dataclass(frozen=True)
+class _Pdo:
+    """One valid PDO: its COB-ID, transmission type and mapped (index, subindex, bits)."""
+
+    number: int
+    cob_id: int
+    trans_type: int
+    entries: tuple[tuple[int, int, int], ...]
+    inhibit_s: float = 0.0
+    event_timer_s: float = 0.0
+
+    @property
+    def size(self) -> int:
+        """Bytes of data the mapping needs."""
+        return (sum(bits for _, _, bits in self.entries) + 7) // 8
+
+    @property
+    def event_driven(self) -> bool:
+        return self.trans_type >= 254
+
+
 class Cia402DriveSim:
     """A CiA 402 drive (node ``node_id``) on ``network``, moving on ``clock``.
 
@@ -263,9 +359,15 @@ class Cia402DriveSim:
       bit 11, or ``fault`` 0x8612);
     - ``power_on_angle_deg``: true table angle where the encoder reads 0 before homing;
     - ``supported_modes``: modes 0x6060 accepts (others abort 0x06090030); 0x6502 follows;
-    - ``serial_number``: 0x1018:4.
+    - ``serial_number``: 0x1018:4;
+    - ``pdo``: power on with the EDS's PDO mapping valid (False: every PDO invalid, SDO only);
+    - ``heartbeat_ms``: producer heartbeat time 0x1017 at power-on (None: the EDS's 100 ms);
+    - ``event_tick_s``: real seconds between checks of event-driven TPDOs for a change that
+      only the passing of time makes (a move's position, target reached).
 
-    ``world`` (optional) gets the true table angle via ``World.attach_table``.
+    ``world`` (optional) gets the true table angle via ``World.attach_table``. The boot-up
+    message goes out when the node joins ``network`` (a client must be on the bus by then to
+    see it).
     """
 
     def __init__(self, network: canopen.Network, *, clock: Clock, node_id: int = 5,
@@ -275,11 +377,16 @@ class Cia402DriveSim:
                  power_on_angle_deg: float = 0.0,
                  supported_modes: tuple[int, ...] = (PP, HOMING), serial_number: int = 1,
                  eds_path: str | os.PathLike[str] | None = None,
-                 owns_network: bool = False) -> None:
+                 owns_network: bool = False, pdo: bool = False,
+                 heartbeat_ms: int | None = None, event_tick_s: float = 0.005) -> None:
         if not (math.isfinite(counts_per_deg) and counts_per_deg != 0):
             raise ValueError(f"counts_per_deg {counts_per_deg!r}: expected a non-zero number")
         if limit_action not in ("clip", "fault"):
             raise ValueError(f"limit_action {limit_action!r}: expected 'clip' or 'fault'")
+        if heartbeat_ms is not None and not 0 <= heartbeat_ms <= 0xFFFF:
+            raise ValueError(f"heartbeat_ms {heartbeat_ms!r}: expected 0..65535")
+        if not (math.isfinite(event_tick_s) and event_tick_s > 0):
+            raise ValueError(f"event_tick_s {event_tick_s!r}: expected a positive number")
         self._clock = clock
         self._network = network
         self._owns_network = owns_network
@@ -287,7 +394,7 @@ class Cia402DriveSim:
         self.limit_action = limit_action
         self._supported = tuple(supported_modes)
         self._lock = threading.RLock()
-        self._node = canopen.LocalNode(node_id, load_drive_od(node_id, eds_path))
+        self._node = _SimNode(node_id, load_drive_od(node_id, eds_path), self._on_nmt)
         # Swap in the gated server before the node joins the network (that is when canopen
         # subscribes the server to 0x600 + id).
         self._node_id = node_id
@@ -295,21 +402,11 @@ class Cia402DriveSim:
         self._node.sdo = self._server
         self._node.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
         self._node.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
+        self._power_on = _PowerOn(serial_number, limits_deg, pdo, heartbeat_ms)
 
         # Drive state (guarded by _lock).
-        self._state = "SWITCH ON DISABLED"
-        self._cw = 0
-        self._mode = 0
-        self._error_code = 0
+        self._reset_drive(power_on_angle_deg * self.counts_per_deg)
         self._encoder_offset = -power_on_angle_deg * self.counts_per_deg
-        self._motion = _Motion(_Trajectory.hold(power_on_angle_deg * self.counts_per_deg))
-        self._target_x = self._motion.trajectory.x_end
-        self._ack = False
-        self._halted = False
-        self._internal_limit = False
-        self._homing_active = False
-        self._homing_attained = False
-        self._homing_error = False
         # Injections (guarded by _lock).
         self._pending_fault: _PendingFault | None = None
         self._persistent_fault: int | None = None
@@ -324,19 +421,35 @@ class Cia402DriveSim:
         self._no_ack = False
         self._mode_ignored = False
         self.requests_dropped = 0
-        """SDO request frames the ``silent`` injection swallowed."""
+        """SDO requests, SYNC and RPDO frames the ``silent`` injection swallowed."""
+        self.sdo_requests = 0
+        """SDO request frames received (abort frames from the client not counted)."""
+        self.emcy_sent: list[int] = []
+        """Error codes of the EMCY messages sent, in order."""
+        # Communication state (guarded by _lock).
+        self._nmt = NMT_INITIALISING
+        self._heartbeat: Any = None  # canopen PeriodicMessageTask while producing
+        self._sync_cob_id = 0x80
+        self._rpdos: dict[int, _Pdo] = {}  # by COB-ID
+        self._tpdos: list[_Pdo] = []
+        self._pdo_dirty = True
+        self._rpdo_pending: dict[int, bytes] = {}  # synchronous RPDOs waiting for a SYNC
+        self._sync_counts: dict[int, int] = {}  # TPDO number -> SYNCs since it was sent
+        self._tpdo_last: dict[int, tuple[bytes, float]] = {}  # number -> (data, real time sent)
+        self._event_tick_s = float(event_tick_s)
+        self._ticker: threading.Thread | None = None
+        self._closing = threading.Event()
+        self._closed = False
 
-        store = self._node.data_store
-        store.setdefault(0x1018, {})[4] = struct.pack("<I", serial_number & 0xFFFFFFFF)
-        modes = sum(_MODE_BITS.get(m, 0) for m in self._supported)
-        store.setdefault(0x6502, {})[0] = struct.pack("<I", modes)
-        if limits_deg is not None:
-            self._store_limits(*limits_deg)
-
+        self._power_on_store(application=True)
+        if 0x1005 in self._node.object_dictionary:
+            self._sync_cob_id = self._param(0x1005) & 0x7FF
         network.add_node(self._node)
+        network.subscribe(self._sync_cob_id, self._on_sync)
         if world is not None:
             world.attach_table(self.true_angle_deg)
-        self._closed = False
+        with self._lock:
+            self._boot()
 
     @classmethod
     def start(cls, channel: str, *, clock: Clock, interface: str = "virtual",
@@ -358,7 +471,14 @@ class Cia402DriveSim:
         if self._closed:
             return
         self._closed = True
+        self._closing.set()
+        with self._lock:
+            self._stop_heartbeat()
+            self._subscribe_rpdos({})
         self._server.close()
+        if self._ticker is not None:
+            self._ticker.join(timeout=1.0)
+        self._network.unsubscribe(self._sync_cob_id, self._on_sync)
         if self._owns_network:
             self._network.disconnect()
         elif self._network.get(self._node_id) is self._node:
@@ -369,6 +489,12 @@ class Cia402DriveSim:
     @property
     def node_id(self) -> int:
         return self._node_id
+
+    @property
+    def nmt_state(self) -> str:
+        """The NMT state: ``PRE-OPERATIONAL``, ``OPERATIONAL``, ``STOPPED``."""
+        with self._lock:
+            return NMT_STATE_NAMES[self._nmt]
 
     @property
     def state(self) -> str:
@@ -490,10 +616,15 @@ class Cia402DriveSim:
 
     # --- SDO plumbing --------------------------------------------------------------------------
 
-    def _gate(self, request: bytes) -> float | None:
-        """None drops the request, otherwise the delay (real seconds) before serving it."""
+    def _gate(self, request: bytes, *, sdo: bool = True) -> float | None:
+        """None drops the request (an SDO request, or a SYNC or RPDO frame with ``sdo``
+        False), otherwise the delay (real seconds) before serving it."""
         with self._lock:
-            counted = bool(request) and request[0] & 0xE0 != _REQUEST_ABORTED
+            counted = not sdo or (bool(request) and request[0] & 0xE0 != _REQUEST_ABORTED)
+            if sdo and counted:
+                self.sdo_requests += 1
+            if sdo and self._nmt == NMT_STOPPED:
+                return None  # CiA 301: no SDO in STOPPED (not a fault injection: not counted)
             if self._silent is None or self._silent > 0:
                 if counted and self._silent is not None:
                     self._silent -= 1
@@ -522,23 +653,27 @@ class Cia402DriveSim:
             self._check_abort(index)
             now = self._clock.now()
             self._update(now)
-            if index == 0x6041:
-                return self._statusword(now)
-            if index == 0x6040:
-                return self._cw
-            if index == 0x6061:
-                return self._mode
-            if index == 0x6064:
-                return self._position_actual(now)
-            if index == 0x6062:
-                return round(self._motion.demand(now) + self._encoder_offset)
-            if index == 0x60F4:
-                return round(self._motion.demand(now) - self._actual_x(now))
-            if index == 0x603F:
-                return self._error_code
-            if index == 0x1001:
-                return 0x01 if self._state == "FAULT" else 0x00
-            return None
+            return self._model_value(index, now)
+
+    def _model_value(self, index: int, now: float) -> int | None:
+        """The value of an object the drive model computes (None: the stored one applies)."""
+        if index == 0x6041:
+            return self._statusword(now)
+        if index == 0x6040:
+            return self._cw
+        if index == 0x6061:
+            return self._mode
+        if index == 0x6064:
+            return self._position_actual(now)
+        if index == 0x6062:
+            return round(self._motion.demand(now) + self._encoder_offset)
+        if index == 0x60F4:
+            return round(self._motion.demand(now) - self._actual_x(now))
+        if index == 0x603F:
+            return self._error_code
+        if index == 0x1001:
+            return self._error_register()
+        return None
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         value = od.decode_raw(data)
@@ -546,15 +681,320 @@ class Cia402DriveSim:
             self._check_abort(index)
             now = self._clock.now()
             self._update(now)
-            if index == 0x6040:
-                self._on_controlword(int(value), now)
-            elif index == 0x6060:
-                if int(value) not in self._supported:
-                    raise SdoAbortedError(0x06090030)  # value range of parameter exceeded
-                if not self._mode_ignored:
-                    self._mode = int(value)
-            elif index == 0x6098 and int(value) not in (*range(1, 35), *_INSTANT_HOMING):
-                raise SdoAbortedError(0x06090030)
+            self._write_model(index, subindex, value, now)
+            if index == 0x1017:
+                self._start_heartbeat(int(value))
+            elif index in _PDO_COMM_RANGE or index == 0x1005:
+                self._pdo_dirty = True  # the new value is stored after this callback
+            else:
+                self._send_changed_tpdos()
+
+    def _write_model(self, index: int, subindex: int, value: Any, now: float) -> None:
+        """What a write of ``value`` does to the drive (SDO and RPDO alike)."""
+        if index == 0x6040:
+            self._on_controlword(int(value), now)
+        elif index == 0x6060:
+            if int(value) not in self._supported:
+                raise SdoAbortedError(0x06090030)  # value range of parameter exceeded
+            if not self._mode_ignored:
+                self._mode = int(value)
+        elif index == 0x6098 and int(value) not in (*range(1, 35), *_INSTANT_HOMING):
+            raise SdoAbortedError(0x06090030)
+
+    # --- NMT, heartbeat, EMCY ------------------------------------------------------------------
+
+    def _power_on_store(self, *, application: bool) -> None:
+        """The object values that differ from the EDS at power-on: all of them (``application``)
+        or the communication objects 0x1000-0x1FFF only (reset communication)."""
+        store = self._node.data_store
+        for index in [i for i in store if application or 0x1000 <= i <= 0x1FFF]:
+            del store[index]
+        settings = self._power_on
+        store.setdefault(0x1018, {})[4] = struct.pack("<I", settings.serial_number & 0xFFFFFFFF)
+        if settings.heartbeat_ms is not None:
+            store.setdefault(0x1017, {})[0] = struct.pack("<H", settings.heartbeat_ms)
+        if not settings.pdo:
+            od = self._node.object_dictionary
+            for base in (0x1400, 0x1800):
+                for index in range(base, base + _MAX_PDOS):
+                    if index in od:
+                        cob = self._param(index, 1)
+                        store.setdefault(index, {})[1] = struct.pack("<I", cob | _COB_INVALID)
+        if application:
+            modes = sum(_MODE_BITS.get(m, 0) for m in self._supported)
+            store.setdefault(0x6502, {})[0] = struct.pack("<I", modes)
+            if settings.limits_deg is not None:
+                self._store_limits(*settings.limits_deg)
+        self._pdo_dirty = True
+
+    def _reset_drive(self, x: float) -> None:
+        """The drive model at power-on, the table at ``x`` counts (the encoder reads 0 there)."""
+        self._state = "SWITCH ON DISABLED"
+        self._cw = 0
+        self._mode = 0
+        self._error_code = 0
+        self._encoder_offset = -x
+        self._motion = _Motion(_Trajectory.hold(x))
+        self._target_x = x
+        self._ack = False
+        self._halted = False
+        self._internal_limit = False
+        self._homing_active = False
+        self._homing_attained = False
+        self._homing_error = False
+
+    def _boot(self) -> None:
+        """Boot-up message, then PRE-OPERATIONAL with the heartbeat of 0x1017."""
+        self._nmt = NMT_INITIALISING
+        self._tpdo_last.clear()
+        self._sync_counts.clear()
+        self._rpdo_pending.clear()
+        self._refresh_pdos()
+        self._network.send_message(0x700 + self._node_id, bytes([NMT_INITIALISING]))
+        self._nmt = NMT_PRE_OPERATIONAL
+        self._start_heartbeat(self._param(0x1017))
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 2 or data[1] not in (0, self._node_id):
+            return
+        command = data[0]
+        with self._lock:
+            if self._closed:
+                return
+            if command == _NMT_START:
+                self._set_nmt(NMT_OPERATIONAL)
+            elif command == _NMT_STOP:
+                self._set_nmt(NMT_STOPPED)
+            elif command == _NMT_PRE_OP:
+                self._set_nmt(NMT_PRE_OPERATIONAL)
+            elif command in (_NMT_RESET_NODE, _NMT_RESET_COMM):
+                self._stop_heartbeat()
+                if command == _NMT_RESET_NODE:
+                    self._reset_drive(self._motion.actual(self._clock.now()))
+                    self._pending_fault = None
+                self._power_on_store(application=command == _NMT_RESET_NODE)
+                self._boot()
+
+    def _set_nmt(self, state: int) -> None:
+        previous, self._nmt = self._nmt, state
+        if self._heartbeat is not None:
+            self._heartbeat.update(bytes([state]))
+        if state == NMT_OPERATIONAL and previous != NMT_OPERATIONAL:
+            self._tpdo_last.clear()  # event-driven TPDOs go out once on entering OPERATIONAL
+            self._sync_counts.clear()
+            self._refresh_pdos()
+            self._update(self._clock.now())
+            self._send_changed_tpdos()
+
+    def _start_heartbeat(self, period_ms: int) -> None:
+        self._stop_heartbeat()
+        if period_ms > 0 and not self._closed:
+            self._heartbeat = self._network.send_periodic(
+                0x700 + self._node_id, bytes([self._nmt]), period_ms / 1000.0)
+
+    def _stop_heartbeat(self) -> None:
+        if self._heartbeat is not None:
+            self._heartbeat.stop()
+            self._heartbeat = None
+
+    def _error_register(self) -> int:
+        """0x1001 (CiA 301): generic, plus the class of the error code."""
+        if self._state != "FAULT":
+            return 0x00
+        code = self._error_code
+        classes = {0x2: 0x02, 0x3: 0x04, 0x4: 0x08, 0x8: 0x20, 0xF: 0x80}
+        return 0x01 | classes.get(code >> 12, 0)
+
+    def _emcy(self, code: int) -> None:
+        if self._nmt == NMT_STOPPED or self._closed:
+            return
+        self.emcy_sent.append(code)
+        self._network.send_message(0x80 + self._node_id,
+                                   struct.pack("<HB5x", code, self._error_register()))
+
+    # --- PDOs ----------------------------------------------------------------------------------
+
+    def _refresh_pdos(self) -> None:
+        """Re-read the PDO communication and mapping objects if any was written."""
+        if not self._pdo_dirty:
+            return
+        self._pdo_dirty = False
+        od = self._node.object_dictionary
+        rpdos: dict[int, _Pdo] = {}
+        tpdos: list[_Pdo] = []
+        for base, found in ((0x1400, "r"), (0x1800, "t")):
+            for n in range(_MAX_PDOS):
+                index = base + n
+                if index not in od or base + 0x200 + n not in od:
+                    continue
+                cob = self._param(index, 1)
+                if cob & _COB_INVALID:
+                    continue
+                entries = []
+                for sub in range(1, self._param(base + 0x200 + n, 0) + 1):
+                    entry = self._param(base + 0x200 + n, sub)
+                    if entry >> 16 and entry & 0xFF:
+                        entries.append((entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF))
+                has = od.get_variable
+                inhibit = self._param(index, 3) / 10000.0 if has(index, 3) else 0.0
+                timer = self._param(index, 5) / 1000.0 if has(index, 5) else 0.0
+                pdo = _Pdo(n + 1, cob & 0x7FF, self._param(index, 2), tuple(entries),
+                           inhibit, timer)
+                if found == "r":
+                    rpdos[pdo.cob_id] = pdo
+                else:
+                    tpdos.append(pdo)
+        self._subscribe_rpdos(rpdos)
+        self._tpdos = tpdos
+        if any(p.event_driven for p in tpdos) and self._ticker is None and not self._closed:
+            self._ticker = threading.Thread(target=self._tick, name=f"cia402-sim-{self._node_id}",
+                                            daemon=True)
+            self._ticker.start()
+
+    def _subscribe_rpdos(self, rpdos: dict[int, _Pdo]) -> None:
+        for cob_id in self._rpdos:
+            if cob_id not in rpdos:
+                self._network.unsubscribe(cob_id, self._on_rpdo)
+        for cob_id in rpdos:
+            if cob_id not in self._rpdos:
+                self._network.subscribe(cob_id, self._on_rpdo)
+        self._rpdos = rpdos
+
+    def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._gated(self._rpdo, can_id, bytes(data))
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._gated(self._sync, can_id, bytes(data))
+
+    def _gated(self, handler: Callable[[int, bytes], None], can_id: int, data: bytes) -> None:
+        """Run ``handler`` now, later (``slow``) or never (``silent``), as an SDO request."""
+        delay_s = self._gate(data, sdo=False)
+        if delay_s is None:
+            return
+        if delay_s <= 0:
+            handler(can_id, data)
+            return
+        timer = threading.Timer(delay_s, handler, args=(can_id, data))
+        timer.daemon = True
+        timer.start()
+
+    def _rpdo(self, can_id: int, data: bytes) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._refresh_pdos()
+            pdo = self._rpdos.get(can_id)
+            if pdo is None or self._nmt != NMT_OPERATIONAL:
+                return
+            if len(data) < pdo.size:
+                self._emcy(EMCY_PDO_LENGTH)
+                return
+            if pdo.trans_type <= 240:
+                self._rpdo_pending[can_id] = data  # acts at the next SYNC
+                return
+            self._apply_rpdo(pdo, data)
+            self._send_changed_tpdos()
+
+    def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
+        """Write every mapped object, the controlword last: a set-point's target and mode must
+        be in place when its controlword edge is seen, as on a drive that takes the frame
+        whole."""
+        now = self._clock.now()
+        self._update(now)
+        items: list[tuple[int, int, bytes]] = []
+        offset = 0
+        for index, subindex, bits in pdo.entries:
+            items.append((index, subindex, data[offset // 8:(offset + bits) // 8]))
+            offset += bits
+        items.sort(key=lambda item: item[0] == 0x6040)
+        od = self._node.object_dictionary
+        for index, subindex, raw in items:
+            var = od.get_variable(index, subindex)
+            if var is None:
+                continue
+            try:
+                self._write_model(index, subindex, var.decode_raw(raw), now)
+            except SdoAbortedError:
+                continue  # a PDO has no answer: the value is not taken (0x6061 shows it)
+            self._node.data_store.setdefault(index, {})[subindex] = bytes(raw)
+
+    def _sync(self, can_id: int, data: bytes) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._refresh_pdos()
+            if self._nmt != NMT_OPERATIONAL:
+                return
+            for cob_id, frame in list(self._rpdo_pending.items()):
+                pdo = self._rpdos.get(cob_id)
+                if pdo is not None:
+                    self._apply_rpdo(pdo, frame)
+            self._rpdo_pending.clear()
+            now = self._clock.now()
+            self._update(now)
+            for pdo in self._tpdos:
+                if pdo.event_driven:
+                    continue
+                frame = self._tpdo_data(pdo, now)
+                if pdo.trans_type == 0:
+                    if self._tpdo_last.get(pdo.number, (b"", 0.0))[0] != frame:
+                        self._send_tpdo(pdo, frame)
+                    continue
+                count = self._sync_counts.get(pdo.number, 0) + 1
+                if count >= pdo.trans_type:
+                    count = 0
+                    self._send_tpdo(pdo, frame)
+                self._sync_counts[pdo.number] = count
+            self._send_changed_tpdos()
+
+    def _tpdo_data(self, pdo: _Pdo, now: float) -> bytes:
+        od = self._node.object_dictionary
+        data = b""
+        for index, subindex, bits in pdo.entries:
+            var = od.get_variable(index, subindex)
+            if var is None:
+                data += bytes(bits // 8)
+                continue
+            value = self._model_value(index, now)
+            raw = (var.encode_raw(value) if value is not None
+                   else self._node.data_store.get(index, {}).get(subindex))
+            if raw is None:
+                fallback = var.value if var.value is not None else var.default
+                raw = var.encode_raw(fallback) if fallback is not None else bytes(bits // 8)
+            data += bytes(raw)[:bits // 8]
+        return data
+
+    def _send_tpdo(self, pdo: _Pdo, data: bytes) -> None:
+        self._tpdo_last[pdo.number] = (data, time.monotonic())
+        self._network.send_message(pdo.cob_id, data)
+
+    def _send_changed_tpdos(self) -> None:
+        """Event-driven TPDOs whose data changed (inhibit time permitting), or whose event
+        timer ran out."""
+        if self._nmt != NMT_OPERATIONAL or self._closed:
+            return
+        now = self._clock.now()
+        wall = time.monotonic()
+        for pdo in self._tpdos:
+            if not pdo.event_driven:
+                continue
+            data = self._tpdo_data(pdo, now)
+            last = self._tpdo_last.get(pdo.number)
+            if last is None:
+                self._send_tpdo(pdo, data)
+                continue
+            since = wall - last[1]
+            if (data != last[0] and since >= pdo.inhibit_s) or (
+                    pdo.event_timer_s > 0 and since >= pdo.event_timer_s):
+                self._send_tpdo(pdo, data)
+
+    def _tick(self) -> None:
+        """Time changes an event-driven TPDO's data too (a move's position): look every tick."""
+        while not self._closing.wait(self._event_tick_s):
+            with self._lock:
+                if self._nmt == NMT_OPERATIONAL and not self._closed:
+                    self._update(self._clock.now())
+                    self._send_changed_tpdos()
 
     # --- the drive -----------------------------------------------------------------------------
 
@@ -618,6 +1058,7 @@ class Cia402DriveSim:
         self._error_code = code
         self._ack = False
         self._homing_active = False
+        self._emcy(code)
 
     def _freeze(self, now: float) -> None:
         """Power stage off: the brake holds the table where it is."""
@@ -669,6 +1110,7 @@ class Cia402DriveSim:
                 else:
                     self._state = "SWITCH ON DISABLED"
                     self._error_code = 0
+                    self._emcy(EMCY_RESET)
             return
         if cw & 0x82 == 0:  # disable voltage
             if state != "SWITCH ON DISABLED":
