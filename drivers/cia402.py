@@ -1,8 +1,17 @@
 """A CiA 402 positioning drive on CANopen (``canopen`` on ``python-can``) as a :class:`Positioner`.
 
 The drive is a ``canopen.RemoteNode`` built from the EDS shipped in ``drivers/data`` (or a vendor
-EDS). Every object is accessed by plain, expedited or segmented SDO through a small wrapper, not
-through ``canopen.profiles.p402.BaseNode402``, because:
+EDS). Before its first command the stage reads the drive's PDO mapping by SDO (0x1400-0x1403 /
+0x1600-0x1603, 0x1800-0x1803 / 0x1A00-0x1A03). When a valid RPDO maps the controlword 0x6040
+and a valid *synchronous* TPDO (transmission type 1-240) maps the statusword 0x6041, the stage
+starts the node (NMT operational) and uses them: controlword, target position 0x607A and modes
+of operation 0x6060 go out in the RPDOs that map them; each statusword read is a SYNC the stage
+sends and the TPDO it brings, position actual 0x6064 comes from the same sample when the TPDO
+maps it. A SYNC-sampled TPDO is fresh on any station clock (the drive samples when it receives
+the SYNC); an event-driven one is only as fresh as the last change the drive noticed, which a
+master cannot tell from a stale one on a virtual clock, so such a mapping leaves the stage on
+SDO. Everything else, and every drive without such a mapping, is plain, expedited or segmented
+SDO through a small wrapper, not through ``canopen.profiles.p402.BaseNode402``, because:
 
 - ``BaseNode402.op_mode``'s setter swallows SDO errors and timeouts (it only logs them), and its
   state-machine timeouts are real-time class constants; here every wait runs on the station
@@ -16,7 +25,8 @@ gives ``counts_per_deg``, and this API speaks degrees and station seconds.
 
 Errors (all name the drive as ``cia402 <channel> node <id>``):
 
-- no SDO response after the bounded retries → :class:`~drivers.errors.DeviceNotAnswering`;
+- no SDO response (or no TPDO after a SYNC) after the bounded retries →
+  :class:`~drivers.errors.DeviceNotAnswering`;
 - SDO abort → :class:`~drivers.errors.DeviceFault` for aborts that mean "not now / not this
   value / hardware" (0x0606…, 0x0609003x, 0x0800…, 0x060A0023), else
   :class:`~drivers.errors.ProtocolError` (toggle, command, access, length, unknown object);
@@ -46,6 +56,7 @@ import can
 import canopen
 from canopen import SdoAbortedError, SdoCommunicationError
 from canopen.objectdictionary import ObjectDictionary, ODVariable
+from canopen.pdo import PdoMap
 from canopen.sdo.client import SdoClient
 from canopen.sdo.constants import ABORT_TIMED_OUT, RESPONSE_ABORTED
 
@@ -248,7 +259,9 @@ class Cia402Config:
     - ``read_retries``: extra attempts of an idempotent SDO read after no response (writes are
       never retried: a lost response may hide a write that took effect);
     - ``notifier_cycle_s``: python-can notifier cycle of a network this driver opens (real
-      seconds; it bounds how long ``close()`` waits for the receive thread).
+      seconds; it bounds how long ``close()`` waits for the receive thread);
+    - ``use_pdo``: use the drive's PDO mapping when it has a usable one (module docstring);
+      False: SDO only, the node's NMT state left alone.
     """
 
     node_id: int
@@ -263,6 +276,7 @@ class Cia402Config:
     sdo_timeout_s: float = 0.3
     read_retries: int = 2
     notifier_cycle_s: float = 0.1
+    use_pdo: bool = True
 
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
@@ -341,6 +355,13 @@ class Cia402Stage(Positioner):
         self._limits: tuple[float, float] | None = config.limits_deg
         self._target_counts: int | None = None
         self._closed = False
+        self._linked = False
+        self._rpdo_for: dict[int, PdoMap] = {}  # object index -> the RPDO that maps it
+        self._tpdo: PdoMap | None = None  # the synchronous TPDO with the statusword
+        self._sync_cob_id = 0x80
+        self._last_position: int | None = None  # 0x6064 from the last TPDO sample
+        self.pdo_samples = 0
+        """Statusword reads served by a SYNC-sampled TPDO so far."""
 
     @classmethod
     def open(cls, config: Cia402Config, *, clock: Clock, interface: str = "virtual",
@@ -420,12 +441,16 @@ class Cia402Stage(Positioner):
         self.enable(timeout_s=deadline - self._clock.now())
         self._set_mode(MODE_PROFILE_POSITION, deadline)
         target = round(deg * self.config.counts_per_deg)
-        self._write(OD_TARGET_POSITION, 0, target, "target position")
+        in_rpdo = self._rpdo_for.get(OD_TARGET_POSITION) is self._rpdo_for.get(OD_CONTROLWORD)
+        if not (in_rpdo and self._rpdo_for):
+            self._write(OD_TARGET_POSITION, 0, target, "target position")
         # Bit 4 low (and halt released) first, so that the set-point is a rising edge; "change
-        # immediately" makes the new target replace whatever motion is left over.
-        self._controlword(CW_ENABLE_OPERATION)
+        # immediately" makes the new target replace whatever motion is left over. With target
+        # and controlword in one RPDO both frames carry the target: the drive takes it whole.
+        self._controlword(CW_ENABLE_OPERATION, target=target)
         self._target_counts = target
-        self._controlword(CW_ENABLE_OPERATION | CW_NEW_SETPOINT | CW_CHANGE_IMMEDIATELY)
+        self._controlword(CW_ENABLE_OPERATION | CW_NEW_SETPOINT | CW_CHANGE_IMMEDIATELY,
+                          target=target)
         ack_deadline = min(deadline, self._clock.now() + self.config.state_timeout_s)
         self._poll("set-point acknowledge", ack_deadline, lambda sw: bool(sw & SW_ACK))
         self._controlword(CW_ENABLE_OPERATION)
@@ -447,7 +472,9 @@ class Cia402Stage(Positioner):
         FAULT, because its encoder reading may be what failed."""
         sw = self._statusword()
         self._raise_if_fault(sw, "position")
-        return self._position_counts() / self.config.counts_per_deg
+        counts = self._last_position if self._last_position is not None \
+            else self._position_counts()
+        return counts / self.config.counts_per_deg
 
     def status(self) -> StageStatus:
         """Statusword decoded; a FAULT is reported in ``fault``, not raised."""
@@ -515,6 +542,9 @@ class Cia402Stage(Positioner):
         if self._closed:
             return
         self._closed = True
+        for pdo in {id(m): m for m in (self._tpdo, *self._rpdo_for.values()) if m}.values():
+            if pdo is self._tpdo and pdo.cob_id is not None:
+                self._network.unsubscribe(pdo.cob_id, pdo.on_message)
         if self._owns_network:
             self._network.disconnect()
         elif self._network.get(self.config.node_id) is self._node:
@@ -599,7 +629,9 @@ class Cia402Stage(Positioner):
         except StageTimeout:
             self._halt_quietly()
             raise
-        actual = self._position_counts()
+        # The position from the sample that said "target reached", when the TPDO maps it.
+        actual = self._last_position if self._last_position is not None \
+            else self._position_counts()
         if abs(actual - target) > tol_counts:
             why = " with internal limit active (target clipped?)" if sw & SW_INTERNAL_LIMIT else ""
             raise DeviceFault(self.device, f"target reached{why} but position actual "
@@ -635,7 +667,10 @@ class Cia402Stage(Positioner):
         refuse a mode without an abort, and canopen's own setter would hide it."""
         if self._read_int(OD_MODE_DISPLAY, 0, "modes of operation display") == mode:
             return
-        self._write(OD_MODE, 0, mode, "modes of operation")
+        if OD_MODE in self._rpdo_for:
+            self._transmit({OD_MODE: mode})
+        else:
+            self._write(OD_MODE, 0, mode, "modes of operation")
         start = self._clock.now()
         limit = start + self.config.state_timeout_s
         if deadline is not None:
@@ -682,14 +717,135 @@ class Cia402Stage(Positioner):
 
     # --- SDO access ----------------------------------------------------------------------------
 
+    @property
+    def uses_pdo(self) -> bool:
+        """Whether the stage talks to the drive by PDO (known after the first command)."""
+        return self._tpdo is not None
+
     def _statusword(self) -> int:
-        return self._read_int(OD_STATUSWORD, 0, "statusword")
+        self._link()
+        self._last_position = None
+        if self._tpdo is None:
+            return self._read_int(OD_STATUSWORD, 0, "statusword")
+        values = self._sample()
+        position = values.get(OD_POSITION_ACTUAL)
+        self._last_position = None if position is None else int(position)
+        return int(values[OD_STATUSWORD])
 
     def _position_counts(self) -> int:
         return self._read_int(OD_POSITION_ACTUAL, 0, "position actual")
 
-    def _controlword(self, value: int) -> None:
-        self._write(OD_CONTROLWORD, 0, value, f"controlword 0x{value:04X}")
+    def _controlword(self, value: int, *, target: int | None = None) -> None:
+        self._link()
+        if OD_CONTROLWORD not in self._rpdo_for:
+            self._write(OD_CONTROLWORD, 0, value, f"controlword 0x{value:04X}")
+            return
+        objects = {OD_CONTROLWORD: value}
+        if target is not None and OD_TARGET_POSITION in self._rpdo_for:
+            objects[OD_TARGET_POSITION] = target
+        self._transmit(objects)
+
+    # --- PDO access ----------------------------------------------------------------------------
+
+    def _link(self) -> None:
+        """Read the PDO mapping once (SDO) and, when it is usable, start the node."""
+        if self._linked:
+            return
+        rpdo_for: dict[int, PdoMap] = {}
+        tpdo: PdoMap | None = None
+        if self.config.use_pdo:
+            for pdo_map in (self._node.rpdo.map or {}).values():
+                if self._read_map(pdo_map, 0x1400, 0x1600, "RPDO"):
+                    for var in pdo_map.map:
+                        rpdo_for.setdefault(var.index, pdo_map)
+            for pdo_map in (self._node.tpdo.map or {}).values():
+                if tpdo is None and self._read_map(pdo_map, 0x1800, 0x1A00, "TPDO") \
+                        and 1 <= int(pdo_map.trans_type or 0) <= 240 \
+                        and any(v.index == OD_STATUSWORD for v in pdo_map.map):
+                    tpdo = pdo_map
+        self._linked = True  # also when reading failed half-way: SDO then, and no retry storm
+        if tpdo is None or OD_CONTROLWORD not in rpdo_for:
+            return
+        if self._od.get_variable(0x1005, 0) is not None:
+            self._sync_cob_id = self._read_int(0x1005, 0, "COB-ID SYNC") & 0x7FF
+        self._network.subscribe(int(tpdo.cob_id or 0), tpdo.on_message)
+        self._rpdo_for, self._tpdo = rpdo_for, tpdo
+        self._node.nmt.send_command(0x01)  # start remote node: PDOs run in OPERATIONAL only
+
+    def _read_map(self, pdo_map: PdoMap, com_base: int, map_base: int, kind: str) -> bool:
+        """Fill ``pdo_map`` from the drive (SDO); False for a PDO the drive does not have or
+        has switched off (COB-ID bit 31)."""
+        number = pdo_map.com_record.od.index - com_base
+        com, mapping = com_base + number, map_base + number
+        if self._od.get_variable(com, 1) is None or self._od.get_variable(mapping, 0) is None:
+            return False
+        name = f"{kind}{number + 1}"
+        try:
+            cob_id = self._read_int(com, 1, f"{name} COB-ID")
+            if cob_id & (1 << 31):
+                return False
+            trans_type = self._read_int(com, 2, f"{name} transmission type")
+            entries = [self._read_int(mapping, sub, f"{name} mapping entry {sub}")
+                       for sub in range(1, self._read_int(mapping, 0, f"{name} mapping") + 1)]
+        except _MissingObject:
+            return False
+        pdo_map.clear()
+        for entry in entries:
+            index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+            if not index or not bits:
+                continue
+            if bits % 8 or self._od.get_variable(index, subindex) is None:
+                return False  # not byte-aligned or not in the EDS: not ours to decode
+            pdo_map.add_variable(index, subindex, bits)
+        pdo_map.cob_id = cob_id & 0x7FF
+        pdo_map.enabled = True
+        pdo_map.trans_type = trans_type
+        return bool(pdo_map.map)
+
+    def _transmit(self, objects: Mapping[int, int]) -> None:
+        """Send the RPDO(s) mapping ``objects`` (index → value; other mapped objects keep the
+        value last sent); a synchronous RPDO is followed by a SYNC, which makes it act."""
+        maps: dict[int, PdoMap] = {}
+        for index, value in objects.items():
+            pdo_map = self._rpdo_for[index]
+            pdo_map[index].raw = value
+            maps[id(pdo_map)] = pdo_map
+        try:
+            with self._sdo_lock:
+                for pdo_map in maps.values():
+                    self._network.send_message(int(pdo_map.cob_id or 0), bytes(pdo_map.data))
+                    if int(pdo_map.trans_type or 255) <= 240:
+                        self._network.send_message(self._sync_cob_id, b"")
+        except can.CanError as exc:
+            raise DeviceNotAnswering(self.device, f"RPDO with 0x{min(objects):04X}: CAN error "
+                                     f"{exc}") from None
+
+    def _sample(self) -> dict[int, int | float | str | bytes]:
+        """A fresh TPDO: send SYNCs (as many as its transmission type counts) and wait for it,
+        retrying like an SDO read (counted in ``retries``)."""
+        pdo_map = self._tpdo
+        assert pdo_map is not None
+        syncs = int(pdo_map.trans_type or 1)
+        attempts = 1 + self.config.read_retries
+        for attempt in range(attempts):
+            if attempt:
+                self.retries += 1
+            with self._sdo_lock, pdo_map.receive_condition:
+                # Armed before the SYNC goes out: the TPDO may arrive before we would wait.
+                pdo_map.is_received = False
+                try:
+                    for _ in range(syncs):
+                        self._network.send_message(self._sync_cob_id, b"")
+                except can.CanError as exc:
+                    raise DeviceNotAnswering(self.device, f"SYNC: CAN error {exc}") from None
+                got = pdo_map.receive_condition.wait_for(lambda: pdo_map.is_received,
+                                                         self.config.sdo_timeout_s)
+                if got:
+                    self.pdo_samples += 1
+                    return {var.index: var.raw for var in pdo_map.map}
+        raise DeviceNotAnswering(self.device, f"no {pdo_map.name} with the statusword 0x6041 "
+                                 f"after SYNC in {attempts} attempts of "
+                                 f"{self.config.sdo_timeout_s:g} s")
 
     def _variable(self, index: int, subindex: int, what: str) -> ODVariable:
         var = self._od.get_variable(index, subindex)

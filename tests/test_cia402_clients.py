@@ -328,5 +328,7 @@ def test_project_driver_uses_pdos_when_the_drive_maps_them() -> None:
     sdo_move, sdo_only, _ = _stage_move_exchanges(pdo=False)
     assert uses_pdo and not sdo_only
     assert sdo_move >= 150  # SDO: one statusword read per 20 ms poll of a 3.5 s move
-    assert pdo_move <= 2  # PDO: the mode display check, nothing else
+    # PDO: the mode display before and after the switch to profile position, and the travel
+    # limits 0x607D (read once); every statusword and controlword went by PDO.
+    assert pdo_move <= 5
     assert sim.nmt_state == "OPERATIONAL"  # the driver started the node
