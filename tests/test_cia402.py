@@ -626,3 +626,79 @@ def test_a_late_sdo_answer_to_another_object_is_never_taken_for_the_answer(
             read(plain)
     else:
         assert read(plain) == 0x0237
+
+
+# --- the same stage over PDOs (a drive powered on with the EDS's mapping live) ------------------
+
+@pytest.fixture
+def pdo_pair(make_pair: PairFactory) -> Pair:
+    sim, stage = make_pair(sim_kwargs={"pdo": True})
+    stage.enable()
+    assert stage.uses_pdo and sim.nmt_state == "OPERATIONAL"
+    return sim, stage
+
+
+def test_pdo_move_home_and_stop_match_the_sdo_behaviour(make_pair: PairFactory,
+                                                        clock: VirtualClock,
+                                                        world: World) -> None:
+    sim, stage = make_pair(sim_kwargs={"pdo": True, "power_on_angle_deg": 7.5})
+    stage.home(timeout_s=10.0)
+    assert stage.uses_pdo and stage.status().homed
+    assert world.table_angle_deg() == pytest.approx(0.0, abs=1e-6)
+    start = clock.now()
+    stage.move_to(30.0)
+    assert 3.5 <= clock.now() - start <= 3.5 + 0.1  # polled at the same 20 ms as over SDO
+    assert stage.position() == pytest.approx(30.0, abs=0.002)
+    stage.move_to(90.0, wait=False)
+    clock.sleep(1.0)
+    stage.stop()
+    stage.wait_settled(timeout_s=5.0)
+    stopped = stage.position()
+    assert 30.0 < stopped < 90.0 and sim.true_angle_deg() == pytest.approx(stopped, abs=0.002)
+    assert stage.pdo_samples > 100 and stage.retries == 0
+
+
+def test_pdo_faults_are_surfaced_with_their_error_code(pdo_pair: Pair,
+                                                       clock: VirtualClock) -> None:
+    sim, stage = pdo_pair
+    sim.inject_fault(0x2310, at_s=clock.now() + 1.5)
+    with pytest.raises(DriveFault) as info:
+        stage.move_to(30.0)
+    assert info.value.error_code == 0x2310 and sim.emcy_sent == [0x2310]
+    stage.reset_fault()
+    sim.inject_stall(after_deg=5.0)
+    with pytest.raises(DriveFault, match="0x8611"):
+        stage.move_to(30.0)
+    stage.reset_fault()
+    stage.move_to(2.0)
+    assert stage.position() == pytest.approx(2.0, abs=0.002)
+
+
+def test_pdo_silent_drive_is_not_answering_and_a_lost_sync_is_retried(pdo_pair: Pair) -> None:
+    sim, stage = pdo_pair
+    sim.inject_silent(requests=1)  # the next SYNC is lost
+    assert stage.position() == 0.0
+    assert stage.retries == 1 and sim.requests_dropped == 1
+    sim.inject_silent()
+    with pytest.raises(DeviceNotAnswering, match="0x6041"):
+        stage.position()
+    sim.clear_injections()
+    stage.move_to(1.0)
+
+
+def test_pdo_mode_the_drive_ignores_times_out(pdo_pair: Pair) -> None:
+    sim, stage = pdo_pair
+    sim.inject_mode_ignored()  # 0x6060 written by RPDO2 is taken but not followed
+    with pytest.raises(StageTimeout, match="0x6061"):
+        stage.move_to(10.0)
+
+
+def test_sdo_only_when_told_or_when_the_tpdo_is_event_driven(make_pair: PairFactory) -> None:
+    sim, stage = make_pair(sim_kwargs={"pdo": True}, use_pdo=False)
+    stage.move_to(1.0)
+    assert not stage.uses_pdo and sim.nmt_state == "PRE-OPERATIONAL"
+    _sim2, stage2 = make_pair(sim_kwargs={"pdo": True})
+    # Before the first command: the mapping is read after this write.
+    stage2._write(0x1800, 2, 255, "TPDO1 transmission type")  # event-driven
+    stage2.move_to(1.0)
+    assert not stage2.uses_pdo and stage2.position() == pytest.approx(1.0, abs=0.002)

@@ -16,6 +16,8 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import pairwise
+from typing import Any
 
 import canopen
 import pytest
@@ -70,6 +72,7 @@ def bus() -> Iterator[Bus]:
     network.NOTIFIER_CYCLE = 0.05
     network.connect(interface="virtual", channel=channel)
     b = Bus(channel, network, [], threading.Lock())
+    assert network.notifier is not None
     network.notifier.add_listener(_Recorder(network, b))
     yield b
     network.disconnect()
@@ -112,7 +115,7 @@ def test_boot_up_message_then_heartbeat_every_100_ms_in_pre_operational(bus: Bus
         assert frames[0] == b"\x00"  # boot-up
         assert set(frames[1:]) == {b"\x7f"}  # heartbeat: PRE-OPERATIONAL
         times = bus.times(0x700 + NODE)[1:]
-        gaps = [b - a for a, b in zip(times, times[1:])]
+        gaps = [b - a for a, b in pairwise(times)]
         assert all(0.05 < g < 0.5 for g in gaps), gaps  # 100 ms, real time, under load
         assert sim.nmt_state == "PRE-OPERATIONAL"
     finally:
@@ -179,24 +182,24 @@ def test_emcy_on_a_fault_and_error_reset_after_fault_reset(bus: Bus) -> None:
 # --- canopen's BaseNode402 over PDOs -----------------------------------------------------------
 
 @pytest.fixture
-def p402(bus: Bus, no_warnings: None) -> Iterator[tuple[Cia402DriveSim, BaseNode402]]:
+def p402(bus: Bus, no_warnings: None) -> Iterator[tuple[Cia402DriveSim, Any]]:
     clock = ScaledClock(TIME_SCALE)
     world = World(clock)
     sim = _drive(bus, clock, world=world, power_on_angle_deg=4.0)
-    node = BaseNode402(NODE, load_drive_od(NODE))
+    node: Any = BaseNode402(NODE, load_drive_od(NODE))  # type: ignore[no-untyped-call]
     bus.network.add_node(node)
     try:
         yield sim, node
     finally:
-        bus.network.sync.stop()
+        bus.network.sync.stop()  # type: ignore[no-untyped-call]
         sim.close()
 
 
-def _statusword(node: BaseNode402) -> int:
+def _statusword(node: Any) -> int:
     return int(node.check_statusword())
 
 
-def _until(node: BaseNode402, done: object, timeout_s: float = 3.0) -> int:
+def _until(node: Any, done: object, timeout_s: float = 3.0) -> int:
     assert callable(done)
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -206,7 +209,7 @@ def _until(node: BaseNode402, done: object, timeout_s: float = 3.0) -> int:
     raise AssertionError(f"statusword 0x{node.statusword:04X} after {timeout_s} s")
 
 
-def _pp_move(node: BaseNode402, counts: int) -> None:
+def _pp_move(node: Any, counts: int) -> None:
     node.rpdo_pointers[0x607A].raw = counts
     node.controlword = 0x0F  # bit 4 low (homing left it high) ...
     node.controlword = 0x3F  # ... so that the set-point is a rising edge; change immediately
@@ -216,7 +219,7 @@ def _pp_move(node: BaseNode402, counts: int) -> None:
 
 
 def test_base_node_402_over_pdos(bus: Bus,
-                                 p402: tuple[Cia402DriveSim, BaseNode402]) -> None:
+                                 p402: tuple[Cia402DriveSim, Any]) -> None:
     sim, node = p402
     assert node.nmt.wait_for_heartbeat(timeout=2.0) == "PRE-OPERATIONAL"
     node.setup_402_state_machine()  # reads the mapping by SDO; warns if anything is not mapped
