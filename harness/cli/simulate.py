@@ -133,7 +133,7 @@ def _served(args: argparse.Namespace, clock: Any, world: Any) -> Iterator[str]:
     channel = unique_channel()
     drive = Cia402DriveSim.start(channel, clock=clock, world=world, node_id=args.address,
                                  counts_per_deg=CIA402_COUNTS_PER_DEG,
-                                 power_on_angle_deg=args.start_deg)
+                                 power_on_angle_deg=args.start_deg, pdo=True)
     bus = can.Bus(interface="virtual", channel=channel)
     bridge = SlcanPtyBridge(bus).start()
     try:
