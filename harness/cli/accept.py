@@ -65,6 +65,10 @@ def register(sub: Any) -> None:
     p.add_argument("--no-html", action="store_true",
                    help="passports and journals only, no HTML pages (harness report renders "
                         "them later)")
+    p.add_argument("--junitxml", type=Path, metavar="FILE",
+                   help="also write pytest's JUnit XML report there (xunit2: one test case "
+                        "per check group and unit, each unit's verdict and passport path as "
+                        "test-suite properties)")
     p.add_argument("-v", "--verbose", action="store_true", help="pytest's per-test output")
     p.set_defaults(func=run_accept)
 
@@ -137,11 +141,29 @@ def _pytest_args(args: argparse.Namespace) -> list[str]:
         out.append("--resume")
     if args.no_html:
         out.append("--no-html")
+    if args.junitxml is not None:
+        # the family the schemas in the tests validate, whatever an ini file in force says
+        out += [f"--junitxml={args.junitxml}", "-o", "junit_family=xunit2"]
     for u in args.sim_faulty_unit:
         out += ["--sim-faulty-unit", u]
     for f in args.sim_fault:
         out += ["--sim-fault", f]
     return out
+
+
+def _check_junitxml(path: Path) -> None:
+    """``--junitxml FILE`` names a file pytest can write at the session's end: refused now,
+    in one line, rather than after the plate was measured (pytest creates missing folders)."""
+    if path.is_dir():
+        raise InputError(f"--junitxml {path}: a folder; expected a file name")
+    folder = next((p for p in path.absolute().parents if p.exists()), None)
+    if folder is None or not folder.is_dir():
+        raise InputError(f"--junitxml {path}: {folder} is not a folder; expected a file "
+                         "name in a folder")
+    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and
+                                                    not os.access(path, os.W_OK)):
+        raise InputError(f"--junitxml {path}: not writable; expected a file name in a "
+                         "writable folder")
 
 
 @contextlib.contextmanager
@@ -189,6 +211,8 @@ def run_accept(args: argparse.Namespace) -> int:
     # before pytest and the numeric stack load: a usage, storage or busy-station error is
     # reported within a fraction of a second, and a second run never opens the station's ports
     checked = check_acceptance(AcceptRequest.read(lambda name: getattr(args, name)))
+    if args.junitxml is not None:
+        _check_junitxml(args.junitxml)
     reports = checked.reports_dir
     if args.sim and args.reports_dir is None:
         try:
