@@ -3,7 +3,7 @@
 The client is the ``SMC100`` controller class of pymodaq-plugins-newport (PyMoDAQ's Newport
 plugins), over pyvisa with the pure-Python pyvisa-py backend: the class its DAQ_Move plugin
 drives. The plugin class itself needs PyMoDAQ's Qt stack; the controller class needs only pyvisa
-(docs/hardware-clients-smc100.md has the quirks).
+(docs/hardware-clients.md has the quirks).
 
 The simulator runs on virtual time: a test advances the clock itself, after a query has made
 sure the simulator has taken the silent set-command before it (the line is serial: a reply to

@@ -508,7 +508,7 @@ def build_sim_station(*, n_units: int = 2, seed: int = 0, stage: str = "zaber-as
     elif stage == "cia402":
         channel = unique_channel()
         # PDOs stay unmapped here: the fault campaign's request faults (silent, slow, abort)
-        # are those of an SDO-only drive (docs/hardware-clients-cia402.md); the driver's PDO
+        # are those of an SDO-only drive (docs/hardware-clients.md); the driver's PDO
         # path is tested against the mapped drive
         stage_sim = Cia402DriveSim.start(channel, clock=clock, world=world, node_id=5,
                                          counts_per_deg=1000.0)
