@@ -39,12 +39,13 @@ from __future__ import annotations
 import ctypes
 import heapq
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from smbus2 import i2c_msg
 
-from drivers.base import Channel, Clock, Identity, Samples
+from drivers.base import Channel, Clock, Identity, Samples, run_overlapped
 from drivers.errors import DeviceError, DeviceFault, DeviceNotAnswering, ProtocolError
 from drivers.i2c import RETRY_ERRNOS, I2cBus, describe_oserror, device_name
 from harness.core.errors import InputError
@@ -453,10 +454,53 @@ class _Acquisition:
         self._start()
 
 
-def read_parallel(channels: Sequence[Ads1100], n: int) -> list[Samples]:
-    """Read ``n`` fresh conversions from each channel, interleaving the channels' transfers on
-    one Clock, so converters that run in parallel (up to 8 per bus) take about the time of one.
-    Each channel keeps its own pacing and checks; the first error stops the whole read."""
+def _read_lockstep(acqs: Sequence[_Acquisition], clock: Clock,
+                   stop: threading.Event | None = None) -> None:
+    """Serve ``acqs`` in the order their transfers fall due, on one thread; returns early when
+    ``stop`` is set (the caller discards the partial reads)."""
+    # a heap of (due time, index): the next channel to serve in O(log n), ties in plate order
+    due = [(a.due, i) for i, a in enumerate(acqs)]
+    heapq.heapify(due)
+    while due:
+        if stop is not None and stop.is_set():
+            return
+        _, i = heapq.heappop(due)
+        acq = acqs[i]
+        wait = acq.due - clock.now()
+        if wait > 0:
+            clock.sleep(wait)
+        acq.step()
+        if not acq.done:
+            heapq.heappush(due, (acq.due, i))
+
+
+def bus_groups(channels: Sequence[Ads1100]) -> list[list[int]]:
+    """Indices of ``channels`` grouped by the bus they are on (the same bus object), groups in
+    the order of their first channel, each in plate order."""
+    groups: dict[int, list[int]] = {}
+    for i, ch in enumerate(channels):
+        groups.setdefault(id(ch._bus), []).append(i)
+    return list(groups.values())
+
+
+def read_parallel(channels: Sequence[Ads1100], n: int, *, per_bus: bool = True
+                  ) -> list[Samples]:
+    """Read ``n`` fresh conversions from each channel and return them in the order given.
+
+    On one bus the channels' transfers are interleaved on one thread, so converters that run in
+    parallel (up to 8 per bus) take about the time of one. With ``per_bus`` (default) the
+    channels of each bus are read by a worker of their own (:func:`drivers.base.run_overlapped`):
+    buses are separate adapters, so their transfers overlap in time and a plate on two buses
+    takes the time of its busiest bus, not of both; ``per_bus=False`` serves every bus from the
+    calling thread, one transfer at a time (the reference the per-bus read is checked against).
+
+    Each channel keeps its own pacing, checks and retry count. The first error on a bus stops
+    that bus's reads; the read then raises the error that happened first in station time (on
+    a tie, of the bus listed first) once every worker has ended — the same DeviceError, naming
+    the device, as a single-threaded read. On a real clock a failure also stops the other
+    buses' workers at their next transfer; on a VirtualClock they finish their reads, so that a
+    simulated run does the same thing whatever the threads' scheduling.
+    """
     if n < 1:
         raise InputError(f"n {n!r}: expected at least one sample")
     if len({id(c) for c in channels}) != len(channels):
@@ -468,20 +512,25 @@ def read_parallel(channels: Sequence[Ads1100], n: int) -> list[Samples]:
         raise InputError("read_parallel: the channels must share one Clock")
     for ch in channels:
         ch._ensure_configured()
-    now = clock.now()
-    acqs = [_Acquisition(ch, n, now) for ch in channels]
-    # a heap of (due time, plate index): the next channel to serve in O(log n), ties in plate
-    # order as before
-    due = [(a.due, i) for i, a in enumerate(acqs)]
-    heapq.heapify(due)
-    while due:
-        _, i = heapq.heappop(due)
-        acq = acqs[i]
-        wait = acq.due - clock.now()
-        if wait > 0:
-            clock.sleep(wait)
-        acq.step()
-        if not acq.done:
-            heapq.heappush(due, (acq.due, i))
-    return [Samples(codes=tuple(a.codes), saturated=a.saturated, t_first_s=a.t_first,
-                    t_last_s=a.t_last) for a in acqs]
+    groups = bus_groups(channels) if per_bus else [list(range(len(channels)))]
+
+    def task(group: list[int]) -> Callable[[threading.Event], list[_Acquisition]]:
+        def read(stop: threading.Event) -> list[_Acquisition]:
+            # the schedule starts at the task's own present time (the fork's, on a timeline)
+            now = clock.now()
+            acqs = [_Acquisition(channels[i], n, now) for i in group]
+            _read_lockstep(acqs, clock, stop)
+            return acqs
+        return read
+
+    outcomes = run_overlapped(clock, [task(g) for g in groups])
+    failed = [(o.end_s, k, o.error) for k, o in enumerate(outcomes) if o.error is not None]
+    if failed:
+        raise min(failed, key=lambda f: (f[0], f[1]))[2]
+    out: list[Samples | None] = [None] * len(channels)
+    for group, o in zip(groups, outcomes, strict=True):
+        assert o.value is not None
+        for i, a in zip(group, o.value, strict=True):
+            out[i] = Samples(codes=tuple(a.codes), saturated=a.saturated, t_first_s=a.t_first,
+                             t_last_s=a.t_last)
+    return [s for s in out if s is not None]

@@ -1,7 +1,9 @@
 """The small interfaces every driver implements and every procedure talks to.
 
 - :class:`Clock` — time for everything that waits: :class:`MonotonicClock` (real),
-  :class:`VirtualClock` (sleep advances time at once; optionally paced against real time).
+  :class:`VirtualClock` (sleep advances time at once; optionally paced against real time);
+  :func:`run_overlapped` runs work on independent hardware (one I2C bus each) on threads of
+  its own, overlapping in station time on either kind of clock.
 - :class:`Positioner` — a tilt table in degrees.
 - :class:`Channel` — one ADC input in codes.
 - :class:`Operator` — structured prompts to a person (or a script, or the simulated world).
@@ -10,11 +12,14 @@
 from __future__ import annotations
 
 import abc
+import contextlib
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
+
+T = TypeVar("T")
 
 
 @runtime_checkable
@@ -37,12 +42,25 @@ class MonotonicClock:
             time.sleep(seconds)
 
 
+class _Timeline:
+    """A thread's own station time inside :meth:`VirtualClock.timeline` (seconds)."""
+
+    __slots__ = ("t_s",)
+
+    def __init__(self, t_s: float) -> None:
+        self.t_s = t_s
+
+
 class VirtualClock:
     """Simulated station time, shared by drivers and simulators (thread-safe).
 
     ``sleep`` advances the time at once. With ``time_scale`` X (station seconds per wall-clock
     second) it also waits seconds/X of real time, so a simulated run can be paced for a demo or
     a kill test; None (default) runs as fast as the code does.
+
+    Inside :meth:`timeline` a thread has a time of its own: work on independent hardware (two
+    I2C buses) overlaps in station time instead of adding up, and each thread's times depend
+    only on what that thread does, never on how the threads are scheduled.
     """
 
     def __init__(self, start_s: float = 0.0, time_scale: float | None = None) -> None:
@@ -51,12 +69,20 @@ class VirtualClock:
         self._t = float(start_s)
         self._scale = time_scale
         self._lock = threading.Lock()
+        self._local = threading.local()
 
     @property
     def time_scale(self) -> float | None:
         return self._scale
 
+    def _timeline(self) -> _Timeline | None:
+        line: _Timeline | None = getattr(self._local, "line", None)
+        return line
+
     def now(self) -> float:
+        line = self._timeline()
+        if line is not None:
+            return line.t_s
         with self._lock:
             return self._t
 
@@ -65,13 +91,32 @@ class VirtualClock:
             return
         if self._scale is not None:
             time.sleep(seconds / self._scale)
-        with self._lock:
-            self._t += seconds
+        self._add(seconds)
 
     def advance(self, seconds: float) -> None:
         """Move time forward without waiting (for simulators and tests)."""
+        self._add(max(0.0, seconds))
+
+    def _add(self, seconds: float) -> None:
+        line = self._timeline()
+        if line is not None:
+            line.t_s += seconds
+            return
         with self._lock:
-            self._t += max(0.0, seconds)
+            self._t += seconds
+
+    @contextlib.contextmanager
+    def timeline(self, start_s: float) -> Iterator[None]:
+        """In the calling thread, until the block ends, ``now``, ``sleep`` and ``advance`` run
+        on a time of the thread's own that starts at ``start_s`` (station seconds) and that no
+        other thread sees or moves. The clock's shared time is left as it is: whoever forked
+        the threads accounts for their time (:func:`run_overlapped`)."""
+        previous = self._timeline()
+        self._local.line = _Timeline(float(start_s))
+        try:
+            yield
+        finally:
+            self._local.line = previous
 
 
 class ScaledClock:
@@ -90,6 +135,76 @@ class ScaledClock:
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             time.sleep(seconds / self._scale)
+
+
+@dataclass(frozen=True)
+class Overlapped(Generic[T]):
+    """What one task of :func:`run_overlapped` did: its ``value``, or the ``error`` it raised,
+    and ``end_s``, the station time it ended at (on its own timeline on a VirtualClock)."""
+
+    value: T | None
+    error: BaseException | None
+    end_s: float
+
+
+def run_overlapped(clock: Clock, tasks: Sequence[Callable[[threading.Event], T]]
+                   ) -> list[Overlapped[T]]:
+    """Run ``tasks`` at the same time, each on a thread of its own (one task: in the calling
+    thread), and return what each did, in the order given. Every task is called with a
+    ``stop`` event it should check between its transfers and return early when set.
+
+    For hardware that works in parallel (the ADCs of separate I2C buses): on a real clock the
+    threads overlap in real time; on a :class:`VirtualClock` each task runs on a timeline of its
+    own from the present time (:meth:`VirtualClock.timeline`) and the caller's time then moves on
+    by the longest task's, as one sleep of that length would. ``stop`` is set when the caller is
+    interrupted (KeyboardInterrupt, SystemExit: the tasks are stopped and joined before it
+    propagates) and, on a real clock only, as soon as a task fails; on a VirtualClock a failing
+    task stops no other, so every task does the same work however the threads are scheduled and
+    a simulated run replays bit-identically.
+    """
+    if not tasks:
+        return []
+    stop = threading.Event()
+    start_s = clock.now()
+    if len(tasks) == 1:
+        try:
+            value = tasks[0](stop)
+        except Exception as exc:  # reported to the caller like a thread's error
+            return [Overlapped(None, exc, clock.now())]
+        return [Overlapped(value, None, clock.now())]
+    virtual = clock if isinstance(clock, VirtualClock) else None
+    outcomes: list[Overlapped[T] | None] = [None] * len(tasks)
+
+    def work(i: int) -> None:
+        with contextlib.ExitStack() as stack:
+            if virtual is not None:
+                stack.enter_context(virtual.timeline(start_s))
+            try:
+                outcomes[i] = Overlapped(tasks[i](stop), None, clock.now())
+            except BaseException as exc:  # handed to the caller, never lost in a thread
+                outcomes[i] = Overlapped(None, exc, clock.now())
+                if virtual is None:
+                    stop.set()
+
+    threads = [threading.Thread(target=work, args=(i,), daemon=True,
+                                name=f"overlapped-{i}") for i in range(len(tasks))]
+    for t in threads:
+        t.start()
+    try:
+        for t in threads:
+            t.join()
+    except BaseException:
+        # interrupted while waiting: stop the tasks so that nothing touches the hardware after
+        # the caller has moved on (to stopping the stage, closing the buses)
+        stop.set()
+        for t in threads:
+            t.join()
+        raise
+    done = [o for o in outcomes if o is not None]
+    assert len(done) == len(tasks)
+    if virtual is not None:
+        virtual._add(max(0.0, max(o.end_s for o in done) - start_s))
+    return done
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,14 @@ interpreter start are not part of it (the stage is at its home, 0°, when the fi
 
 The **predicted** station time adds what the harness's drivers spend on top of that: the I2C
 transfers of each conversion (single-shot: a one-byte start and a three-byte poll per sample
-and channel, in turn on one thread; continuous: the discarded first conversion after a
-configuration, the "fresh" conversion rule of two periods at the start of each position and
-the pacing margin), the stage driver's status polling (half a poll interval per move on
-average) and the position read-back. The benchmark ``benchmarks/bench_station.py`` measures
-how close the simulated station (the same drivers) comes to both.
+and channel; continuous: the discarded first conversion after a configuration, the "fresh"
+conversion rule of two periods at the start of each position and the pacing margin), the stage
+driver's status polling (half a poll interval per move on average) and the position read-back.
+The channels of one bus take their transfers in turn; every bus has its own reader and the
+buses' transfers overlap, so the bus with the most channels paces a position
+(``channels_per_bus``; without it, all channels are taken to share one bus). The benchmark
+``benchmarks/bench_station.py`` measures how close the simulated station (the same drivers)
+comes to both.
 
 All times in station seconds.
 """
@@ -23,7 +26,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections import Counter
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from harness.core.configtypes import PlanConfig, StationConfig, TableConfig
@@ -136,9 +140,27 @@ def _minimum(angles_deg: Sequence[float], *, runs: int, samples: int, data_rate_
         remount_s=_remounts(mountings, runs) * remount_s), n_moves
 
 
+def channels_per_bus(bus_numbers: Iterable[int]) -> int:
+    """Channels on the busiest bus, given each plate channel's bus number (0 for none)."""
+    counts = Counter(bus_numbers)
+    return max(counts.values(), default=0)
+
+
+def _per_bus(channels: int, per_bus: int | None) -> int:
+    """The channels one bus's reader serves: ``per_bus`` (at most ``channels``), or all."""
+    if channels < 1:
+        raise InputError("predicted station time: expected at least one channel")
+    if per_bus is None:
+        return channels
+    if isinstance(per_bus, bool) or not isinstance(per_bus, int) or per_bus < 1:
+        raise InputError(f"channels_per_bus {per_bus!r}: expected a positive integer")
+    return min(channels, per_bus)
+
+
 def _sampling_overhead_s(samples: int, data_rate_sps: float, channels: int,
                          single_shot: bool, bitrate_hz: float) -> float:
-    """Time the ADC reads of one position take beyond ``samples / data_rate_sps``."""
+    """Time the ADC reads of one position take beyond ``samples / data_rate_sps``, with
+    ``channels`` on the busiest bus (the other buses' transfers overlap with its)."""
     period = 1.0 / data_rate_sps
     write_s = I2C_WRITE_BITS / bitrate_hz
     read_s = I2C_READ_BITS / bitrate_hz
@@ -156,16 +178,17 @@ def _sampling_overhead_s(samples: int, data_rate_sps: float, channels: int,
 def predicted(plan: PlanConfig, *, runs: int, data_rate_sps: float, table: TableConfig,
               channels: int, mountings: Sequence[str] = ("A",), start_deg: float = 0.0,
               remount_s: float = REMOUNT_S, bitrate_hz: float = I2C_BITRATE_HZ,
-              poll_interval_s: float = STAGE_POLL_INTERVAL_S) -> StationTime:
-    """Predicted station time of a plate with ``channels`` ADC channels under ``plan``: the
-    physical minimum plus the drivers' overheads (module docstring)."""
-    if channels < 1:
-        raise InputError("predicted station time: expected at least one channel")
+              poll_interval_s: float = STAGE_POLL_INTERVAL_S,
+              channels_per_bus: int | None = None) -> StationTime:
+    """Predicted station time of a plate with ``channels`` ADC channels under ``plan``, at
+    most ``channels_per_bus`` of them on one bus (None: all on one): the physical minimum plus
+    the drivers' overheads (module docstring)."""
+    busiest = _per_bus(channels, channels_per_bus)
     base, n_moves = _minimum(plan.angles_deg, runs=runs, samples=plan.samples,
                              data_rate_sps=data_rate_sps, settle_s=plan.settle_s, table=table,
                              mountings=mountings, start_deg=start_deg, remount_s=remount_s)
     positions = runs * len(plan.angles_deg)
-    per_position = (_sampling_overhead_s(plan.samples, data_rate_sps, channels,
+    per_position = (_sampling_overhead_s(plan.samples, data_rate_sps, busiest,
                                          plan.single_shot, bitrate_hz) + READBACK_S)
     overhead = positions * per_position + n_moves * poll_interval_s / 2.0
     if not plan.single_shot:
@@ -176,16 +199,16 @@ def predicted(plan: PlanConfig, *, runs: int, data_rate_sps: float, table: Table
 
 def position_times_s(plan: PlanConfig, *, runs: int, data_rate_sps: float, table: TableConfig,
                      channels: int, start_deg: float = 0.0, bitrate_hz: float = I2C_BITRATE_HZ,
-                     poll_interval_s: float = STAGE_POLL_INTERVAL_S) -> list[list[float]]:
+                     poll_interval_s: float = STAGE_POLL_INTERVAL_S,
+                     channels_per_bus: int | None = None) -> list[list[float]]:
     """Predicted station time of every position of ``runs`` runs (s, ``[run][position]``): its
     move from the previous position (or ``start_deg``), in-position time, status polling,
     settling, read-back and reads, and at a run's first position the continuous mode's
     discarded conversion. Their sum is :func:`predicted` without the remounting (operator
-    time, between positions)."""
-    if channels < 1:
-        raise InputError("predicted station time: expected at least one channel")
+    time, between positions); ``channels_per_bus`` as there."""
+    busiest = _per_bus(channels, channels_per_bus)
     reads_s = (plan.samples / data_rate_sps + READBACK_S + plan.settle_s
-               + _sampling_overhead_s(plan.samples, data_rate_sps, channels, plan.single_shot,
+               + _sampling_overhead_s(plan.samples, data_rate_sps, busiest, plan.single_shot,
                                       bitrate_hz))
     discarded_s = 0.0 if plan.single_shot else (1.0 + CONTINUOUS_RATE_MARGIN) / data_rate_sps
     out: list[list[float]] = []
