@@ -65,7 +65,12 @@ if __package__ in (None, ""):  # run as a script: make the repository's packages
 
 from benchmarks.nofsync import no_fsync
 from drivers.sim.station import build_sim_station
-from harness.core.stationtime import StationTime, predicted, station_minimum
+from harness.core.stationtime import (
+    StationTime,
+    channels_per_bus,
+    predicted,
+    station_minimum,
+)
 from harness.station.accept import start_record
 from harness.station.acquisition import run_acquisition
 from harness.station.build import build_station
@@ -202,16 +207,19 @@ def measure(case: Case, *, seed: int = SEED, runs: int = RUNS,
         raise RuntimeError(f"{case}: the acquisition did not complete")
     station_s = max(float(e["t_s"]) for e in ends if e is not None)
     channels = sum(len(slot.axes) for slot in cfg.slots)
+    # every bus has its own reader: the busiest one paces a position
+    per_bus = channels_per_bus(slot.bus for slot in cfg.slots for _ in slot.axes)
     assert cfg.table is not None  # the simulated station's table always has its [table]
     minimum = station_minimum(cfg)
     pred = predicted(cfg.plan, runs=cfg.runs, data_rate_sps=case.data_rate_sps,
-                     table=cfg.table, channels=channels, mountings=cfg.mountings)
+                     table=cfg.table, channels=channels, mountings=cfg.mountings,
+                     channels_per_bus=per_bus)
     positions = cfg.runs * len(cfg.plan.angles_deg)
     split, run_s = _split(journals, station_s)
     return {
         "design": case.design, "data_rate_sps": case.data_rate_sps, "units": case.units,
         "adc_mode": case.adc_mode, "runs": cfg.runs, "positions": positions,
-        "samples": cfg.plan.samples, "channels": channels,
+        "samples": cfg.plan.samples, "channels": channels, "channels_per_bus": per_bus,
         "station_s": station_s, "minimum_s": minimum.total_s, "predicted_s": pred.total_s,
         "overhead_ratio": station_s / minimum.total_s,
         "predicted_error": station_s / pred.total_s - 1.0,

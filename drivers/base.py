@@ -174,31 +174,35 @@ def run_overlapped(clock: Clock, tasks: Sequence[Callable[[threading.Event], T]]
         return [Overlapped(value, None, clock.now())]
     virtual = clock if isinstance(clock, VirtualClock) else None
     outcomes: list[Overlapped[T] | None] = [None] * len(tasks)
+    # an Event per task, not Thread.join: a join interrupted by Ctrl-C can leave the thread
+    # marked as ended while it still runs (CPython 3.11), and a second join would not wait
+    ended = [threading.Event() for _ in tasks]
 
     def work(i: int) -> None:
-        with contextlib.ExitStack() as stack:
-            if virtual is not None:
-                stack.enter_context(virtual.timeline(start_s))
-            try:
-                outcomes[i] = Overlapped(tasks[i](stop), None, clock.now())
-            except BaseException as exc:  # handed to the caller, never lost in a thread
-                outcomes[i] = Overlapped(None, exc, clock.now())
-                if virtual is None:
-                    stop.set()
+        try:
+            with contextlib.ExitStack() as stack:
+                if virtual is not None:
+                    stack.enter_context(virtual.timeline(start_s))
+                try:
+                    outcomes[i] = Overlapped(tasks[i](stop), None, clock.now())
+                except BaseException as exc:  # handed to the caller, never lost in a thread
+                    outcomes[i] = Overlapped(None, exc, clock.now())
+                    if virtual is None:
+                        stop.set()
+        finally:
+            ended[i].set()
 
-    threads = [threading.Thread(target=work, args=(i,), daemon=True,
-                                name=f"overlapped-{i}") for i in range(len(tasks))]
-    for t in threads:
-        t.start()
+    for i in range(len(tasks)):
+        threading.Thread(target=work, args=(i,), daemon=True, name=f"overlapped-{i}").start()
     try:
-        for t in threads:
-            t.join()
+        for e in ended:
+            e.wait()
     except BaseException:
         # interrupted while waiting: stop the tasks so that nothing touches the hardware after
         # the caller has moved on (to stopping the stage, closing the buses)
         stop.set()
-        for t in threads:
-            t.join()
+        for e in ended:
+            e.wait()
         raise
     done = [o for o in outcomes if o is not None]
     assert len(done) == len(tasks)
