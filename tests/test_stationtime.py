@@ -13,7 +13,14 @@ from hypothesis import strategies as st
 
 from drivers.sim.station import build_sim_station
 from harness.core.errors import InputError
-from harness.core.stationtime import move_time_s, physical_minimum, predicted, station_minimum
+from harness.core.stationtime import (
+    channels_per_bus,
+    move_time_s,
+    physical_minimum,
+    position_times_s,
+    predicted,
+    station_minimum,
+)
 from harness.station.acquisition import run_acquisition
 from harness.station.build import build_station
 from harness.station.config import PlanConfig, TableConfig, parse_station
@@ -85,6 +92,36 @@ def test_predicted_adds_driver_overheads_and_continuous_costs_more() -> None:
             > predicted(fast, runs=1, data_rate_sps=128, table=TABLE, channels=2).total_s)
 
 
+def test_every_bus_has_its_own_reader_so_the_busiest_bus_paces_a_position() -> None:
+    plan = PlanConfig("sweep", tuple(float(a) for a in range(0, 91, 3)), 256, 1.0,
+                      "single-shot")
+
+    def pred(channels: int, per_bus: int | None = None) -> float:
+        return predicted(plan, runs=1, data_rate_sps=128, table=TABLE, channels=channels,
+                         channels_per_bus=per_bus).total_s
+
+    # 16 channels on one bus outlast the 7.8 ms conversion; 8 per bus do not
+    assert pred(16, 8) == pytest.approx(pred(8))
+    assert pred(16) > 1.05 * pred(16, 8)
+    minimum = physical_minimum(plan.angles_deg, runs=1, samples=256, data_rate_sps=128,
+                               settle_s=1.0, table=TABLE)
+    assert pred(16, 8) < 1.05 * minimum.total_s
+    # the positions' times say the same, and a bus never carries more than the plate
+    times = position_times_s(plan, runs=1, data_rate_sps=128, table=TABLE, channels=16,
+                             channels_per_bus=8)
+    assert sum(map(sum, times)) == pytest.approx(pred(16, 8))
+    assert pred(2, 8) == pred(2)
+    for bad in (0, -1, True, 2.0):
+        with pytest.raises(InputError, match="channels_per_bus"):
+            pred(16, bad)  # type: ignore[arg-type]
+
+
+def test_channels_per_bus_counts_the_busiest_bus() -> None:
+    assert channels_per_bus([1, 1, 2, 1, 2]) == 3
+    assert channels_per_bus([4] * 8 + [5] * 8) == 8
+    assert channels_per_bus([]) == 0
+
+
 def _sim_plate(units: int, plan: dict[str, object], rate: int, tmp: Path, runs: int = 1
                ) -> tuple[float, float, float]:
     """Simulated station time of one plate (real drivers), its minimum and prediction."""
@@ -104,13 +141,16 @@ def _sim_plate(units: int, plan: dict[str, object], rate: int, tmp: Path, runs: 
         station.close()
     assert cfg.table is not None
     pred = predicted(cfg.plan, runs=runs, data_rate_sps=rate, table=cfg.table,
-                     channels=2 * units)
+                     channels=2 * units,
+                     channels_per_bus=channels_per_bus(s.bus for s in cfg.slots
+                                                       for _ in s.axes))
     return end_s, station_minimum(cfg).total_s, pred.total_s
 
 
 @pytest.mark.parametrize(("mode", "rate", "units"), [("single-shot", 8, 1),
                                                      ("continuous", 8, 1),
-                                                     ("single-shot", 128, 4)])
+                                                     ("single-shot", 128, 4),
+                                                     ("single-shot", 128, 8)])
 def test_simulated_station_lies_between_the_minimum_and_close_to_the_prediction(
         tmp_path: Path, mode: str, rate: int, units: int) -> None:
     plan = {"kind": "sweep", "start_deg": 0.0, "stop_deg": 90.0, "step_deg": 3.0,
@@ -118,6 +158,19 @@ def test_simulated_station_lies_between_the_minimum_and_close_to_the_prediction(
     station_s, minimum_s, predicted_s = _sim_plate(units, plan, rate, tmp_path)
     assert station_s >= minimum_s  # a station faster than physics would be a bug
     assert station_s == pytest.approx(predicted_s, rel=0.01)
+
+
+def test_a_plate_on_two_buses_takes_the_time_of_one_bus(tmp_path: Path) -> None:
+    plan = {"kind": "list", "angles_deg": [0.0, 45.0, 90.0], "samples": 128, "settle_s": 0.5,
+            "adc_mode": "single-shot"}
+    (tmp_path / "four").mkdir()
+    (tmp_path / "eight").mkdir()
+    four, _, _ = _sim_plate(4, plan, 128, tmp_path / "four")    # 8 channels on bus 1
+    eight, _, _ = _sim_plate(8, plan, 128, tmp_path / "eight")  # and 8 more on bus 2
+    # the second bus's transfers overlap the first's (one reader for both: +7 % here); only
+    # its eight channels' probes at bring-up and configuration before the run add up (1 ms
+    # each: a probe read, a configuration write and its read-back)
+    assert eight - four == pytest.approx(8 * (38 + 20 + 38) / 100_000.0, rel=1e-6)
 
 
 def test_station_minimum_needs_the_table(tmp_path: Path) -> None:
