@@ -28,6 +28,9 @@ Two acquisition modes:
   and the first conversion of every ``read_codes``/``read_code`` call began after the call (a
   "fresh" conversion).
 
+A plate is read by :func:`read_parallel`: the channels of one bus interleaved on one thread,
+every bus on a worker of its own, so that separate buses' transfers overlap in time.
+
 Every read checks the configuration byte against the configured one, so a chip that was reset
 (general call, brown-out) or a garbled transfer raises ProtocolError instead of returning a code
 taken with the wrong gain or resolution. NACKs and other transient bus errors are retried a
@@ -202,7 +205,8 @@ class Ads1100(Channel):
     transient errors, ``retry_sleep_s`` apart; ``rate_margin`` is the tolerated slowness of the
     chip's oscillator in continuous mode (reads are ``(1 + rate_margin)/DR`` apart);
     ``busy_timeout_periods`` bounds a single-shot conversion in nominal periods;
-    ``on_retry`` is called with a :class:`RetryEvent` for each retry.
+    ``on_retry`` is called with a :class:`RetryEvent` for each retry (from the thread reading
+    the channel's bus: in :func:`read_parallel`, the bus's worker).
     """
 
     def __init__(self, bus: I2cBus, address: int, clock: Clock, *, bus_number: int,

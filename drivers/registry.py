@@ -199,7 +199,8 @@ def build_channel(bus: Any, bus_number: int, address: int, clock: Clock) -> Ads1
 
 
 def read_plate(channels: Sequence[Channel], n: int) -> list[Samples]:
-    """``n`` samples of every plate channel, converted in parallel (ADS1100s only)."""
+    """``n`` samples of every plate channel in the order given, converted in parallel, each
+    I2C bus read by a worker of its own (ADS1100s only; :func:`drivers.ads1100.read_parallel`)."""
     ads = [c for c in channels if isinstance(c, Ads1100)]
     if len(ads) != len(channels):
         raise InputError("read_parallel: every plate channel must be an ADS1100")

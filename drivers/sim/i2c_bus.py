@@ -16,7 +16,11 @@ it reproduces (hardware.md §4.3):
 Timing: given a Clock, every message occupies the bus for its bits at ``bitrate_hz`` (START,
 address and data bytes of 9 bits with the acknowledge, STOP; 100 kHz standard mode: 0.2 ms for
 the ADS1100's one-byte write, 0.38 ms for its three-byte read), so reading a plate costs the
-station time it costs on the wire; without a Clock transfers take no time.
+station time it costs on the wire; without a Clock transfers take no time. The time passes on
+the clock of the thread that makes the transfer: buses read by workers of their own on
+:meth:`VirtualClock.timeline <drivers.base.VirtualClock.timeline>` (as
+:func:`drivers.ads1100.read_parallel` does) overlap like separate adapters, while transfers on
+one bus still take their turns under its lock.
 
 Fault injection (:meth:`SimI2cBus.inject_nack`): the next N transfers to an address NACK, or all
 of them until cleared, with a chosen errno (121, 6 ENXIO or 5 EIO, as adapters differ).
