@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from benchmarks.bench_station import Case, measure, plan_table
+from benchmarks.bench_station import TARGET_OVERHEAD_RATIO, Case, measure, plan_table
 
 #: a small plan: the sparse design (31 positions) twice, on one unit at 8 SPS
 RUNS = 2
@@ -60,3 +60,12 @@ def test_the_d_optimal_design_samples_as_long_as_thirty_paper_positions() -> Non
         assert d_opt["angles_deg"] == [0.0, 45.0, 90.0]
     with pytest.raises(ValueError, match="design"):
         plan_table("tumble", 8)
+
+
+def test_a_plate_of_eight_units_on_two_buses_at_128_sps_is_within_the_target() -> None:
+    # 16 channels: one reader for both buses would be bus-limited (1.12 × the minimum); with
+    # a reader per bus the busiest bus (8 channels) paces a position and the prediction says so
+    r = measure(Case("sparse", 128, 8), runs=1)
+    assert r["channels"] == 16 and r["channels_per_bus"] == 8
+    assert r["minimum_s"] <= r["station_s"] <= TARGET_OVERHEAD_RATIO * r["minimum_s"]
+    assert abs(r["predicted_error"]) < 0.005
