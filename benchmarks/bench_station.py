@@ -34,11 +34,22 @@ the plate's first conversion of the next position: move, in-position time, settl
 and the first conversion), *sampling* (first conversion to the end of the position's reads)
 and *other* (homing, configuration, between runs), each beside its physical minimum.
 
+Every I2C bus is read by a worker of its own (:func:`drivers.ads1100.read_parallel`), so
+the 8-unit plate's two buses overlap and the busiest bus paces a position; the prediction
+takes the channels per bus (``channels_per_bus`` in each row).
+
+Measured (seed 1, full matrix): the default acceptance 1.0053 (1192.0 s against 1185.6 s);
+8 units at 8 SPS 1.0064 and plate of 8 / plate of 1 = 1.0011; at 128 SPS with 8 units the
+paper's plan 1.0492, up-down 1.0495, sparse 1.0485 (one reader for both buses: 1.12–1.18),
+the same as 4 units on one bus; the D-optimal plan 1.071 with 1, 4 or 8 units (the start and
+poll of every conversion are 7 % of its 7.8 ms period — not a bus limit); continuous over
+single-shot 1.0705; every row within 0.20 % of the prediction.
+
 ``--quick`` (a few seconds) times the paper's plan at 8 SPS with 1 and 8 units and its
 continuous variant with 1 unit; the full matrix (4 designs × 4 data rates × 3 plates + 1)
-takes about 7 minutes of wall time, most of it the 128 SPS rows (16 times the I2C transfers
-of 8 SPS). The journals' fsync is skipped (:mod:`benchmarks.nofsync`): it changes no station
-time, only the wall time.
+takes about 7–10 minutes of wall time, most of it the 128 SPS rows (16 times the I2C
+transfers of 8 SPS). The journals' fsync is skipped (:mod:`benchmarks.nofsync`): it changes no
+station time, only the wall time.
 
 ``run(quick)`` returns the figures as a JSON-ready dict and :func:`markdown` renders them, for
 ``benchmarks/run.py``.
