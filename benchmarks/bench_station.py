@@ -34,11 +34,22 @@ the plate's first conversion of the next position: move, in-position time, settl
 and the first conversion), *sampling* (first conversion to the end of the position's reads)
 and *other* (homing, configuration, between runs), each beside its physical minimum.
 
+Every I2C bus is read by a worker of its own (:func:`drivers.ads1100.read_parallel`), so
+the 8-unit plate's two buses overlap and the busiest bus paces a position; the prediction
+takes the channels per bus (``channels_per_bus`` in each row).
+
+Measured (seed 1, full matrix): the default acceptance 1.0053 (1192.0 s against 1185.6 s);
+8 units at 8 SPS 1.0064 and plate of 8 / plate of 1 = 1.0011; at 128 SPS with 8 units the
+paper's plan 1.0492, up-down 1.0495, sparse 1.0485 (one reader for both buses: 1.12–1.18),
+the same as 4 units on one bus; the D-optimal plan 1.071 with 1, 4 or 8 units (the start and
+poll of every conversion are 7 % of its 7.8 ms period — not a bus limit); continuous over
+single-shot 1.0705; every row within 0.20 % of the prediction.
+
 ``--quick`` (a few seconds) times the paper's plan at 8 SPS with 1 and 8 units and its
 continuous variant with 1 unit; the full matrix (4 designs × 4 data rates × 3 plates + 1)
-takes about 7 minutes of wall time, most of it the 128 SPS rows (16 times the I2C transfers
-of 8 SPS). The journals' fsync is skipped (:mod:`benchmarks.nofsync`): it changes no station
-time, only the wall time.
+takes about 7–10 minutes of wall time, most of it the 128 SPS rows (16 times the I2C
+transfers of 8 SPS). The journals' fsync is skipped (:mod:`benchmarks.nofsync`): it changes no
+station time, only the wall time.
 
 ``run(quick)`` returns the figures as a JSON-ready dict and :func:`markdown` renders them, for
 ``benchmarks/run.py``.
@@ -65,7 +76,12 @@ if __package__ in (None, ""):  # run as a script: make the repository's packages
 
 from benchmarks.nofsync import no_fsync
 from drivers.sim.station import build_sim_station
-from harness.core.stationtime import StationTime, predicted, station_minimum
+from harness.core.stationtime import (
+    StationTime,
+    channels_per_bus,
+    predicted,
+    station_minimum,
+)
 from harness.station.accept import start_record
 from harness.station.acquisition import run_acquisition
 from harness.station.build import build_station
@@ -202,16 +218,19 @@ def measure(case: Case, *, seed: int = SEED, runs: int = RUNS,
         raise RuntimeError(f"{case}: the acquisition did not complete")
     station_s = max(float(e["t_s"]) for e in ends if e is not None)
     channels = sum(len(slot.axes) for slot in cfg.slots)
+    # every bus has its own reader: the busiest one paces a position
+    per_bus = channels_per_bus(slot.bus for slot in cfg.slots for _ in slot.axes)
     assert cfg.table is not None  # the simulated station's table always has its [table]
     minimum = station_minimum(cfg)
     pred = predicted(cfg.plan, runs=cfg.runs, data_rate_sps=case.data_rate_sps,
-                     table=cfg.table, channels=channels, mountings=cfg.mountings)
+                     table=cfg.table, channels=channels, mountings=cfg.mountings,
+                     channels_per_bus=per_bus)
     positions = cfg.runs * len(cfg.plan.angles_deg)
     split, run_s = _split(journals, station_s)
     return {
         "design": case.design, "data_rate_sps": case.data_rate_sps, "units": case.units,
         "adc_mode": case.adc_mode, "runs": cfg.runs, "positions": positions,
-        "samples": cfg.plan.samples, "channels": channels,
+        "samples": cfg.plan.samples, "channels": channels, "channels_per_bus": per_bus,
         "station_s": station_s, "minimum_s": minimum.total_s, "predicted_s": pred.total_s,
         "overhead_ratio": station_s / minimum.total_s,
         "predicted_error": station_s / pred.total_s - 1.0,
