@@ -57,7 +57,7 @@ from harness.core.model import (
     nominal_scale_mps2_per_code,
     predict_codes,
 )
-from harness.core.stationtime import StationTime, physical_minimum, predicted
+from harness.core.stationtime import StationTime, channels_per_bus, physical_minimum, predicted
 
 #: The passport numbers a target can be set for, with their units.
 NUMBERS: dict[str, str] = {"bias_mps2": "m/s^2", "scale_error_ppm": "ppm",
@@ -427,6 +427,8 @@ class _Station:
     spec: ProductSpec
     #: the station sweeps up and down (0→90→0): a line's choice against drift aliasing, kept
     up_down: bool = False
+    #: channels on the busiest I2C bus (each bus has its own reader); None: all on one
+    channels_per_bus: int | None = None
 
 
 def _station(cfg: StationConfig, spec: ProductSpec) -> _Station:
@@ -440,14 +442,16 @@ def _station(cfg: StationConfig, spec: ProductSpec) -> _Station:
     return _Station(cfg.table, cfg.runs, cfg.mountings, cfg.plan.settle_s, cfg.plan.adc_mode,
                     channels, tuple(_chains(cfg)), cfg.g_mps2,
                     max(len(s.axes) for s in cfg.slots), spec,
-                    cfg.plan.kind == "up-down")
+                    cfg.plan.kind == "up-down",
+                    channels_per_bus(s.bus for s in cfg.slots for _ in s.axes))
 
 
 def _proposal(st: _Station, design: Design, inflation: float, mean_inflation: float
               ) -> Proposal:
     plan = PlanConfig("list", design.angles_deg, design.samples, st.settle_s, st.adc_mode)
     t = predicted(plan, runs=st.runs, data_rate_sps=design.data_rate_sps, table=st.table,
-                  channels=st.channels, mountings=st.mountings)
+                  channels=st.channels, mountings=st.mountings,
+                  channels_per_bus=st.channels_per_bus)
     m = physical_minimum(design.angles_deg, runs=st.runs, samples=design.samples,
                          data_rate_sps=design.data_rate_sps, settle_s=st.settle_s,
                          table=st.table, mountings=st.mountings)

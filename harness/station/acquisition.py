@@ -27,7 +27,7 @@ from drivers.base import (
 )
 from drivers.errors import DeviceError, OperatorAbort
 from harness.core.errors import HarnessError
-from harness.core.stationtime import REMOUNT_S, position_times_s
+from harness.core.stationtime import REMOUNT_S, channels_per_bus, position_times_s
 from harness.station.config import AxisConfig, StationConfig
 from harness.station.journal import JournalWriter, channel_stats, sync_plate
 
@@ -41,15 +41,18 @@ class PlateChannel:
     unit: str
     axis: AxisConfig
     channel: Channel
+    #: the I2C bus the channel's ADC is on (each bus is read by its own worker)
+    bus: int = 0
 
 
 @dataclass
 class Station:
     """A built station: what the procedure needs, however it was built (real or simulated).
 
-    ``read_parallel`` reads n samples from several channels in lockstep (the ADCs convert in
-    parallel); ``on_position(run, index)`` tells a simulated world where the acquisition is, so
-    its noise streams are keyed by it (a no-op on real hardware); ``close`` releases everything.
+    ``read_parallel`` reads n samples from several channels, the ADCs of each bus in lockstep
+    and the buses side by side (the ADCs convert in parallel); ``on_position(run, index)``
+    tells a simulated world where the acquisition is, so its noise streams are keyed by it (a
+    no-op on real hardware); ``close`` releases everything.
     """
 
     config: StationConfig
@@ -241,17 +244,19 @@ def _position_predictions(cfg: StationConfig, todo: Sequence[int],
     if cfg.table is None or not todo:
         return None
     rate = min(c.axis.data_rate_sps for c in chans)
+    per_bus = channels_per_bus(c.bus for c in chans)
     fit_runs = sum(1 for r in todo if r < cfg.runs)
     out: list[list[float]] = []
     start = 0.0
     if fit_runs:
         out = position_times_s(cfg.plan, runs=fit_runs, data_rate_sps=rate, table=cfg.table,
-                               channels=len(chans))
+                               channels=len(chans), channels_per_bus=per_bus)
         start = cfg.plan.angles_deg[-1]
     for run in (r for r in todo if r >= cfg.runs):
         plan = dataclasses.replace(cfg.plan, angles_deg=cfg.angles_of_run(run))
         out += position_times_s(plan, runs=1, data_rate_sps=rate, table=cfg.table,
-                                channels=len(chans), start_deg=start)
+                                channels=len(chans), start_deg=start,
+                                channels_per_bus=per_bus)
         start = plan.angles_deg[-1]
     return out
 

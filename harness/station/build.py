@@ -82,7 +82,8 @@ def build_station(cfg: StationConfig, units: list[str], *, clock: Clock | None =
             require_addresses(bus, [a.address for a in slot.axes], bus_number=slot.bus)
             for axis in slot.axes:
                 plate.append(PlateChannel(serial, axis,
-                                          build_channel(bus, slot.bus, axis.address, clock)))
+                                          build_channel(bus, slot.bus, axis.address, clock),
+                                          bus=slot.bus))
     except BaseException:
         for close in reversed(closers):
             with contextlib.suppress(Exception):
