@@ -1,0 +1,1 @@
+"""Alembic migrations of the results database (``harness db init`` runs them to head)."""
