@@ -62,6 +62,10 @@ def register(sub: Any) -> None:
     p.add_argument("--sim-plan", metavar="FILE",
                    help="plan file for the simulated station (written by harness plan "
                         "--write-plan; default: the paper's plan)")
+    p.add_argument("--db", metavar="URL",
+                   help="results database for the sealed passports (default: HARNESS_DB, "
+                        "the station file's [results] url, else <reports>/results.sqlite); "
+                        "while it is away they wait in <lot>/results.queue.jsonl")
     p.add_argument("--no-html", action="store_true",
                    help="passports and journals only, no HTML pages (harness report renders "
                         "them later)")
@@ -134,7 +138,8 @@ def _pytest_args(args: argparse.Namespace) -> list[str]:
                         ("--sim-stage", args.sim_stage),
                         ("--sim-time-scale", args.sim_time_scale),
                         ("--sim-plan", args.sim_plan),
-                        ("--sim-assembly", args.sim_assembly), ("--sim-truth", args.sim_truth)):
+                        ("--sim-assembly", args.sim_assembly), ("--sim-truth", args.sim_truth),
+                        ("--db", args.db)):
         if value is not None:
             out += [flag, str(value)]
     if args.resume:
@@ -211,6 +216,10 @@ def run_accept(args: argparse.Namespace) -> int:
     # before pytest and the numeric stack load: a usage, storage or busy-station error is
     # reported within a fraction of a second, and a second run never opens the station's ports
     checked = check_acceptance(AcceptRequest.read(lambda name: getattr(args, name)))
+    if args.db is not None:
+        from harness.station.results.db import check_url
+
+        check_url(args.db, "--db")
     if args.junitxml is not None:
         _check_junitxml(args.junitxml)
     reports = checked.reports_dir

@@ -495,3 +495,44 @@ def _named_by(paths: UnitPaths, doc: Mapping[str, Any]) -> UnitPaths:
     """The paths of the passport the journal's state gives (its ``resumed`` count)."""
     resumed = doc.get("resumed", paths.resumed)
     return dataclasses.replace(paths, resumed=resumed if isinstance(resumed, int) else 0)
+
+
+# --- the results database ----------------------------------------------------------------------
+
+
+def record_results(folder: Path, sealed: Sequence[tuple[str, str]], reports_dir: Path,
+                   db_url: str) -> str | None:
+    """Queue the lot's newly sealed passports ((file name, seal sha256) in ``folder``) in
+    ``<lot>/results.queue.jsonl`` (fsynced), then upload everything that waits in the reports
+    root's queues to ``db_url``. Never raises: a database away, or a queue that cannot be
+    written, is one warning line (returned) and the acceptance stands."""
+    from harness.station.results import queue
+    from harness.station.results.db import shown
+
+    try:
+        queue.enqueue(folder, list(sealed))
+    except OSError as exc:
+        return (f"results queue {folder / queue.QUEUE_NAME}: cannot write ({_strerror(exc)}); "
+                "`harness db ingest` the lot's passports later")
+    try:
+        from harness.station.keys import trust_from
+        from harness.station.results.db import init_db, make_engine
+        from harness.station.results.ingest import ingest_passport
+
+        trust = trust_from(None)
+        engine = make_engine(db_url)
+        try:
+            init_db(engine)
+            result = queue.sync(reports_dir, lambda p: (
+                (r := ingest_passport(engine, p, trust)).status, r.line()))
+        finally:
+            engine.dispose()
+    except Exception as exc:  # any database failure: the passports wait in the queue
+        waiting = sum(len(queue.read_queue(f)[0]) for f in queue.queue_folders(reports_dir))
+        why = " ".join(str(exc).split())[:200] or exc.__class__.__name__
+        return (f"results database {shown(db_url)} not "
+                f"reached ({why}); {waiting} passports wait in the lots' "
+                f"{queue.QUEUE_NAME}: `harness db sync` uploads them")
+    if result.refused:
+        return f"results database: {result.refused} queued passports refused: {result.lines[0]}"
+    return None

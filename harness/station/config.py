@@ -310,6 +310,7 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
     serials = [s.unit for s in slots if s.unit]
     if len(set(serials)) != len(serials):
         raise top.fail("slot", "a unit serial appears in two slots")
+    results_url = _results_url(top.table("results")) if top.has("results") else None
     spec = top.string("product_spec")
     reports = top.string("reports_dir", "reports")
     key = top.raw("key_file", None)
@@ -324,7 +325,19 @@ def parse_station(data: Mapping[str, Any], source: str, digest: str, base: Path
         plan=plan, runs=runs, mountings=mountings, table=table,
         product_spec=(base / spec).resolve(), reports_dir=(base / reports).resolve(),
         key_file=None if key is None else (base / key).resolve(), sha256=digest, source=source,
-        simulated_i2c=simulated_i2c, assembly=assembly, holdout=holdout)
+        simulated_i2c=simulated_i2c, assembly=assembly, holdout=holdout,
+        extra={} if results_url is None else {"results_url": results_url})
+
+
+def _results_url(t: _Table) -> str:
+    """``[results] url``: the results database of this station (an sqlite:/// or
+    postgresql+psycopg:// URL; ``--db`` and ``HARNESS_DB`` override it)."""
+    url = t.string("url")
+    if not re.match(r"(sqlite|postgresql\+psycopg)://", url) or "\x00" in url:
+        raise t.fail("url", f"expected an sqlite:///FILE or postgresql+psycopg://USER@HOST/DB "
+                     f"URL, got {url[:60]!r}")
+    t.done()
+    return url
 
 
 def load_assembly(value: str, base: Path, what: str) -> Assembly | None:

@@ -55,9 +55,9 @@ def check_url(url: str, what: str) -> str:
 
 def shown(url: str) -> str:
     """The URL as messages show it: never its password."""
-    from sqlalchemy.engine import make_url
-
     try:
+        from sqlalchemy.engine import make_url
+
         return make_url(url).render_as_string(hide_password=True)
     except Exception:  # a URL that does not parse is shown as given, without a password
         return url.split("@")[-1]
