@@ -47,7 +47,7 @@ def check_url(url: str, what: str) -> str:
                          "postgresql+psycopg://USER@HOST/DB") from None
     if parsed.get_backend_name() not in _SCHEMES:
         raise InputError(f"{what} {url!r}: expected an sqlite:// or postgresql+psycopg:// URL")
-    if parsed.get_backend_name() == "postgresql" and parsed.get_driver_name() != "psycopg":
+    if parsed.get_backend_name() == "postgresql" and parsed.drivername != "postgresql+psycopg":
         raise InputError(f"{what} {url!r}: PostgreSQL through psycopg 3: expected "
                          "postgresql+psycopg://")
     return url

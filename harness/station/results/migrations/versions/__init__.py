@@ -1,1 +1,2 @@
-"""The revisions, oldest first."""
+"""The revisions, oldest first. They import only ``alembic`` and ``sqlalchemy``: a revision
+states its schema, never the models of today."""
