@@ -212,8 +212,8 @@ def run_query(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from harness.station.seal import write_atomic
     from harness.station.results.query import csv_text, json_text
+    from harness.station.seal import write_atomic
 
     records = _selected(args)
     text = csv_text(records) if args.format == "csv" else json_text(records)
