@@ -331,12 +331,14 @@ def capability(values: Sequence[float] | NDArray[np.float64],
 @dataclass(frozen=True)
 class YieldSummary:
     """Yield over units: ``yield_fraction`` = units whose current (latest) attempt is PASS over
-    all units, ``first_pass_yield`` = units whose first attempt is PASS over all units; None
-    without units."""
+    all ``n_units``; ``first_pass_yield`` = units whose first attempt is PASS over the
+    ``n_first_units`` whose first attempt is known (a selection by date may hold only a unit's
+    retest). None without units."""
 
     n_units: int
     n_pass: int
     yield_fraction: float | None
+    n_first_units: int
     n_first_pass: int
     first_pass_yield: float | None
 
@@ -345,14 +347,17 @@ class YieldSummary:
 
 
 def yield_summary(current_verdicts: Sequence[str],
-                  first_verdicts: Sequence[str]) -> YieldSummary:
-    """Yield and first-pass yield from each unit's current and first verdict (same units)."""
+                  first_verdicts: Sequence[str | None]) -> YieldSummary:
+    """Yield and first-pass yield from each unit's current verdict and its first attempt's
+    verdict (None when the first attempt is not among the data)."""
     if len(current_verdicts) != len(first_verdicts):
         raise ValueError("one current and one first verdict per unit are needed")
     n = len(current_verdicts)
     n_pass = sum(v == "PASS" for v in current_verdicts)
-    n_first = sum(v == "PASS" for v in first_verdicts)
-    return YieldSummary(n, n_pass, n_pass / n if n else None, n_first, n_first / n if n else None)
+    firsts = [v for v in first_verdicts if v is not None]
+    n_first = sum(v == "PASS" for v in firsts)
+    return YieldSummary(n, n_pass, n_pass / n if n else None, len(firsts), n_first,
+                        n_first / len(firsts) if firsts else None)
 
 
 # -- drift alarm --------------------------------------------------------------------------------

@@ -1,0 +1,425 @@
+"""SPC over attempt records (the objects ``harness db query --json`` lists): per product,
+station, axis and parameter the I-MR and X̄–S charts (subgroups = lots) with the Western
+Electric rules and Cp, Cpk, Ppk against the spec's symmetric limits; yield and first-pass yield
+per product; station health over time with CUSUM drift alarms.
+
+Which attempts count where:
+
+* **capability and charts** use each unit's *current* attempt — its latest (highest
+  ``started_utc_ms``, then ``attempt``, then ``resumed``) — so a retested unit counts once, with
+  the numbers that now stand for it; a FAIL's numbers count (a capability without the failures
+  would flatter the process); ERROR/INCOMPLETE attempts carry null numbers and drop out. Values
+  are taken in the order the attempts started: the within-σ (MR̄/d2) and the rules depend on it.
+* **yield** is the share of units whose current attempt is PASS; **first-pass yield** the share
+  whose attempt 1 is PASS (of the units whose attempt 1 is in the selection).
+* **station health** uses *every* attempt (the station measured the table on each): the table
+  zero (mean over the attempt's axes of ``table_zero_deg``, reversal plans only), the residual
+  RMS (mean over axes, m/s²), the station time per attempt (s) and the retries summed per lot,
+  each with a CUSUM drift alarm (:func:`harness.core.spc.cusum_drift`). The table zero is
+  judged against ``limits.table_zero_deg`` if the spec has one, else ``limits.misalignment_deg``
+  (the table zero is part of every misalignment a single mounting measures).
+
+:func:`spc_from_records` is the single entry point; records are validated first and a bad one
+is refused with one line naming its index and field.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from harness.core.errors import InputError
+from harness.core.spc import (
+    Capability,
+    DriftAlarm,
+    IMRChart,
+    XbarSChart,
+    YieldSummary,
+    capability,
+    cusum_drift,
+    imr_chart,
+    xbar_s_chart,
+    yield_summary,
+)
+
+#: The per-axis parameters charted, in the passport's number names.
+PARAMETERS: tuple[str, ...] = ("bias_mps2", "scale_error_ppm", "misalignment_deg",
+                               "direction_error_deg")
+#: Where a parameter's spec limit is looked up when the spec has none of its own name: a 3-D
+#: assembly's direction error is what its misalignment limit bounds.
+LIMIT_FALLBACK: Mapping[str, str] = {"direction_error_deg": "misalignment_deg",
+                                     "table_zero_deg": "misalignment_deg"}
+#: Most points an I-MR or X̄–S result keeps for plotting (the latest); the statistics use all.
+PLOT_POINTS = 2000
+
+_REQUIRED: tuple[tuple[str, type | tuple[type, ...]], ...] = (
+    ("unit", str), ("attempt", int), ("lot", str), ("product", str), ("station_id", str),
+    ("started_utc_ms", int), ("verdict", str), ("axes", dict), ("limits", dict))
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One validated attempt record (the fields SPC reads)."""
+
+    index: int
+    unit: str
+    attempt: int
+    resumed: int
+    lot: str
+    product: str
+    station: str
+    started_utc_ms: int
+    verdict: str
+    station_time_s: float | None
+    retries: int
+    passport_path: str | None
+    limits: Mapping[str, Any]
+    axes: Mapping[str, Mapping[str, Any]]
+
+
+def _number(rec: Mapping[str, Any], key: str, where: str) -> float | None:
+    v = rec.get(key)
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{where}: field '{key}' must be a number or null, got {v!r}")
+    return float(v)
+
+
+def _attempt(i: int, rec: Any) -> Attempt:
+    where = f"record {i}"
+    if not isinstance(rec, Mapping):
+        raise InputError(f"{where}: expected a JSON object (an attempt record), got "
+                         f"{type(rec).__name__}")
+    for key, kind in _REQUIRED:
+        if key not in rec:
+            raise InputError(f"{where}: field '{key}' is missing")
+        v = rec[key]
+        if isinstance(v, bool) or not isinstance(v, kind):
+            names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise InputError(f"{where}: field '{key}' must be {names}, got {v!r}")
+    for name, entry in rec["axes"].items():
+        if not isinstance(entry, Mapping):
+            raise InputError(f"{where}: field 'axes.{name}' must be an object, got {entry!r}")
+    resumed = rec.get("resumed", 0) or 0
+    retries = rec.get("retries", 0) or 0
+    if isinstance(resumed, bool) or not isinstance(resumed, int):
+        raise InputError(f"{where}: field 'resumed' must be an integer, got {resumed!r}")
+    if isinstance(retries, bool) or not isinstance(retries, int):
+        raise InputError(f"{where}: field 'retries' must be an integer, got {retries!r}")
+    path = rec.get("passport_path")
+    return Attempt(i, rec["unit"], rec["attempt"], resumed, rec["lot"], rec["product"],
+                   rec["station_id"], rec["started_utc_ms"], rec["verdict"],
+                   _number(rec, "station_time_s", where), retries,
+                   path if isinstance(path, str) else None, rec["limits"], rec["axes"])
+
+
+def parse_since(since: str | dt.date | dt.datetime | None) -> int | None:
+    """``--since`` as UTC milliseconds: an ISO date (midnight UTC) or date-time (naive = UTC)."""
+    if since is None:
+        return None
+    if isinstance(since, str):
+        try:
+            since = dt.datetime.fromisoformat(since.strip())
+        except ValueError:
+            raise InputError(f"--since: expected an ISO date or date-time (2026-12-01 or "
+                             f"2026-12-01T08:00), got {since!r}") from None
+    if not isinstance(since, dt.datetime):
+        since = dt.datetime(since.year, since.month, since.day)
+    if since.tzinfo is None:
+        since = since.replace(tzinfo=dt.UTC)
+    return int(since.timestamp() * 1000)
+
+
+# -- results ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ParameterSpc:
+    """SPC of one parameter of one axis of a product on a station, from current attempts in the
+    order they started. ``values``, ``units`` and ``lots`` are the last :data:`PLOT_POINTS`
+    points (for plots; not in ``to_dict``); ``alarms`` name every Western Electric hit (``I``
+    and ``Xbar`` charts) and out-of-limit moving range (``MR``) or subgroup s (``S``)."""
+
+    product: str
+    station: str
+    axis: str
+    parameter: str
+    capability: Capability
+    imr: IMRChart | None
+    xbar_s: XbarSChart | None
+    subgroup_lots: tuple[str, ...]
+    alarms: tuple[Mapping[str, Any], ...]
+    values: tuple[float, ...] = field(repr=False)
+    units: tuple[str, ...] = field(repr=False)
+    lots: tuple[str, ...] = field(repr=False)
+    offset: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``--json`` contract: n, mean, sd, cp, cpk, cpk_ci95, ppk, alarms, and more."""
+        cap = self.capability.to_dict()
+        return {"product": self.product, "station": self.station, "axis": self.axis,
+                "parameter": self.parameter, "limit": cap["limit"], "n": cap["n"],
+                "mean": cap["mean"], "sd": cap["sd"], "cp": cap["cp"], "cpk": cap["cpk"],
+                "cpk_ci95": cap["cpk_ci95"], "ppk": cap["ppk"], "alarms": list(self.alarms),
+                "cp_ci95": cap["cp_ci95"], "pp": cap["pp"], "ppk_ci95": cap["ppk_ci95"],
+                "sigma_within": cap["sigma_within"], "nu_within": cap["nu_within"],
+                "imr": None if self.imr is None else _chart_summary(self.imr.to_dict()),
+                "xbar_s": None if self.xbar_s is None else {
+                    **_chart_summary(self.xbar_s.to_dict()), "lots": list(self.subgroup_lots)}}
+
+
+def _chart_summary(d: dict[str, Any]) -> dict[str, Any]:
+    # the rule hits are already in ``alarms`` with unit and lot names
+    return {k: v for k, v in d.items() if k not in ("rules", "mr_beyond", "s_beyond")}
+
+
+@dataclass(frozen=True)
+class ProductYield:
+    """Yield and first-pass yield of one product's units."""
+
+    product: str
+    summary: YieldSummary
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"product": self.product, **self.summary.to_dict()}
+
+
+@dataclass(frozen=True)
+class HealthSeries:
+    """One station-health series in time order: ``per`` is ``attempt`` or ``lot``, ``labels``
+    the unit (``unit#attempt``) or lot of each point, ``values`` in ``unit``; ``limit`` the spec
+    limit it is judged against (None: none applies) and ``drift`` its CUSUM alarm."""
+
+    name: str
+    unit: str
+    per: str
+    labels: tuple[str, ...]
+    lots: tuple[str, ...]
+    values: tuple[float, ...]
+    limit: float | None
+    drift: DriftAlarm
+
+    def to_dict(self) -> dict[str, Any]:
+        first = self.drift.first_alarm
+        return {"name": self.name, "unit": self.unit, "per": self.per, "n": len(self.values),
+                "limit": self.limit,
+                "alarm": None if first is None else {
+                    "index": first, "label": self.labels[first], "lot": self.lots[first],
+                    "value": self.values[first], "direction": self.drift.direction},
+                "drift": {k: v for k, v in self.drift.to_dict().items() if k != "alarms"}}
+
+
+@dataclass(frozen=True)
+class StationHealth:
+    """Station health of one station: its series (table zero, residual RMS, station time per
+    attempt, retries per lot) with drift alarms."""
+
+    station: str
+    series: tuple[HealthSeries, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"station": self.station, "series": [s.to_dict() for s in self.series]}
+
+
+@dataclass(frozen=True)
+class SpcReport:
+    """Everything ``harness spc`` shows. ``unit_pages`` / ``lot_pages`` map a current attempt's
+    unit (``product/unit``) and a lot (``product/lot``) to its HTML page beside the passport."""
+
+    product: str | None
+    station: str | None
+    since_utc_ms: int | None
+    n_records: int
+    n_units: int
+    parameters: tuple[ParameterSpc, ...]
+    yields: tuple[ProductYield, ...]
+    health: tuple[StationHealth, ...]
+    unit_pages: Mapping[str, str] = field(repr=False)
+    lot_pages: Mapping[str, str] = field(repr=False)
+
+    @property
+    def drift_alarms(self) -> tuple[tuple[str, HealthSeries], ...]:
+        """(station, series) of every health series whose drift alarm fired."""
+        return tuple((h.station, s) for h in self.health for s in h.series if s.drift.alarmed)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"filters": {"product": self.product, "station": self.station,
+                            "since_utc_ms": self.since_utc_ms},
+                "basis": "capability and charts: each unit's current (latest) attempt; "
+                         "station health: every attempt",
+                "n_records": self.n_records, "n_units": self.n_units,
+                "parameters": [p.to_dict() for p in self.parameters],
+                "yield": [y.to_dict() for y in self.yields],
+                "station_health": [h.to_dict() for h in self.health],
+                "drift_alarms": [{"station": st, "series": s.name,
+                                  "label": s.labels[s.drift.first_alarm or 0]}
+                                 for st, s in self.drift_alarms]}
+
+
+# -- computation --------------------------------------------------------------------------------
+
+def _limit(limits: Mapping[str, Any], name: str) -> float | None:
+    for key in (name, LIMIT_FALLBACK.get(name)):
+        if key is None:
+            continue
+        v = limits.get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
+            return float(v)
+    return None
+
+
+def _value(entry: Mapping[str, Any], name: str) -> float | None:
+    v = entry.get(name)
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+        return float(v)
+    return None
+
+
+def _order(a: Attempt) -> tuple[int, int, int, int]:
+    return (a.started_utc_ms, a.attempt, a.resumed, a.index)
+
+
+def _parameter_spc(product: str, station: str, axis: str, parameter: str,
+                   points: list[tuple[float, Attempt]], limit: float | None) -> ParameterSpc:
+    x = np.fromiter((v for v, _ in points), dtype=float, count=len(points))
+    units = [a.unit for _, a in points]
+    lots = [a.lot for _, a in points]
+    cap = capability(x, limit)
+    alarms: list[dict[str, Any]] = []
+    imr = imr_chart(x) if x.size >= 2 else None
+    if imr is not None:
+        for hit in imr.rules:
+            alarms.append({"chart": "I", "rule": hit.rule, "index": hit.index, "side": hit.side,
+                           "unit": units[hit.index], "lot": lots[hit.index]})
+        for i in imr.mr_beyond:
+            alarms.append({"chart": "MR", "rule": 1, "index": i, "side": 1, "unit": units[i],
+                           "lot": lots[i]})
+    # X̄–S subgroups: the lots, in the order of their first current attempt
+    by_lot: dict[str, list[float]] = {}
+    for v, lot in zip(x.tolist(), lots, strict=True):
+        by_lot.setdefault(lot, []).append(v)
+    sub = [(lot, vs) for lot, vs in by_lot.items() if len(vs) >= 2]
+    xbs = xbar_s_chart([vs for _, vs in sub]) if len(sub) >= 2 else None
+    sub_lots = tuple(lot for lot, _ in sub)
+    if xbs is not None:
+        for hit in xbs.rules:
+            alarms.append({"chart": "Xbar", "rule": hit.rule, "index": hit.index,
+                           "side": hit.side, "unit": None, "lot": sub_lots[hit.index]})
+        for i in xbs.s_beyond:
+            alarms.append({"chart": "S", "rule": 1, "index": i, "side": 0, "unit": None,
+                           "lot": sub_lots[i]})
+    start = max(0, len(points) - PLOT_POINTS)
+    return ParameterSpc(product, station, axis, parameter, cap, imr, xbs, sub_lots,
+                        tuple(alarms), tuple(x[start:].tolist()), tuple(units[start:]),
+                        tuple(lots[start:]), start)
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values) if values else math.nan
+
+
+def _health(station: str, attempts: list[Attempt]) -> StationHealth:
+    labels = tuple(f"{a.unit}#{a.attempt}" for a in attempts)
+    lots = tuple(a.lot for a in attempts)
+    tz: list[float] = []
+    rms: list[float] = []
+    for a in attempts:
+        tz.append(_mean([v for e in a.axes.values()
+                         if (v := _value(e, "table_zero_deg")) is not None]))
+        rms.append(_mean([v for e in a.axes.values()
+                          if (v := _value(e, "residual_rms_mps2")) is not None]))
+    times = [math.nan if a.station_time_s is None else a.station_time_s for a in attempts]
+    retries: dict[str, int] = {}
+    for a in attempts:
+        retries[a.lot] = retries.get(a.lot, 0) + a.retries
+    limit_tz = _limit(attempts[-1].limits, "table_zero_deg") if attempts else None
+    series = []
+    for name, unit, vals, lim in (("table_zero_deg", "deg", tz, limit_tz),
+                                  ("residual_rms_mps2", "m/s²", rms, None),
+                                  ("station_time_s", "s", times, None)):
+        if all(math.isnan(v) for v in vals):
+            continue
+        # drift is judged from the series' own start (a station's table zero need not be
+        # nil, only steady); a zero that is off from the first lot is the limit's business
+        series.append(HealthSeries(name, unit, "attempt", labels, lots, tuple(vals), lim,
+                                   cusum_drift(vals)))
+    lot_names = tuple(retries)
+    series.append(HealthSeries("retries_per_lot", "retries", "lot", lot_names, lot_names,
+                               tuple(float(retries[lot]) for lot in lot_names), None,
+                               cusum_drift([float(retries[lot]) for lot in lot_names])))
+    return StationHealth(station, tuple(series))
+
+
+def _page(passport_path: str | None) -> str | None:
+    if not passport_path or not passport_path.endswith(".passport.json"):
+        return None
+    return passport_path[: -len(".passport.json")] + ".html"
+
+
+def spc_from_records(records: Sequence[Any], product: str | None = None,
+                     station: str | None = None,
+                     since: str | dt.date | dt.datetime | None = None) -> SpcReport:
+    """SPC of attempt records (a list of ``harness db query --json`` objects), selected by
+    product, station id and start time (``since``: attempts started at or after it)."""
+    if isinstance(records, (str, bytes)) or not isinstance(records, Sequence):
+        raise InputError("records: expected a JSON list of attempt records")
+    since_ms = parse_since(since)
+    attempts = [_attempt(i, r) for i, r in enumerate(records)]
+    chosen = [a for a in attempts
+              if (product is None or a.product == product)
+              and (station is None or a.station == station)
+              and (since_ms is None or a.started_utc_ms >= since_ms)]
+    chosen.sort(key=_order)
+
+    current: dict[tuple[str, str], Attempt] = {}
+    first: dict[tuple[str, str], Attempt] = {}
+    for a in chosen:  # in start order: the last one seen is the latest
+        key = (a.product, a.unit)
+        current[key] = a
+        if a.attempt == 1:
+            first[key] = a  # the latest resumption of attempt 1 stands for it
+    cur = sorted(current.values(), key=_order)
+
+    groups: dict[tuple[str, str, str, str], list[tuple[float, Attempt]]] = {}
+    for a in cur:
+        for axis, entry in a.axes.items():
+            for name in PARAMETERS:
+                v = _value(entry, name)
+                if v is None:
+                    continue
+                gkey = (a.product, a.station, axis, name)
+                groups.setdefault(gkey, []).append((v, a))
+    # the latest attempt's spec stands for the group
+    params = tuple(_parameter_spc(*key, pts, _limit(pts[-1][1].limits, key[3]))
+                   for key, pts in sorted(groups.items()))
+
+    yields = []
+    for prod in sorted({k[0] for k in current}):
+        keys = [k for k in current if k[0] == prod]
+        yields.append(ProductYield(prod, yield_summary(
+            [current[k].verdict for k in keys],
+            [first[k].verdict if k in first else None for k in keys])))
+
+    by_station: dict[str, list[Attempt]] = {}
+    for a in chosen:
+        by_station.setdefault(a.station, []).append(a)
+    health = tuple(_health(st, atts) for st, atts in sorted(by_station.items()))
+
+    unit_pages: dict[str, str] = {}
+    lot_pages: dict[str, str] = {}
+    for a in chosen:
+        page = _page(a.passport_path)
+        if page is None:
+            continue
+        if current.get((a.product, a.unit)) is a:
+            unit_pages[f"{a.product}/{a.unit}"] = page
+        lot_pages.setdefault(f"{a.product}/{a.lot}",
+                             page.rsplit("/", 1)[0] + "/index.html" if "/" in page
+                             else "index.html")
+    return SpcReport(product, station, since_ms, len(attempts), len(current), params,
+                     tuple(yields), health, unit_pages, lot_pages)
