@@ -363,11 +363,14 @@ def yield_summary(current_verdicts: Sequence[str],
 # -- drift alarm --------------------------------------------------------------------------------
 
 #: CUSUM reference value k and decision interval h, in units of σ. k = ½ is tuned to a shift of
-#: 1σ; h = 5 gives a two-sided in-control average run length of about 470 points (a false alarm
-#: every ~470 units on a stable station: rare next to a lot of tens of units) and about 10 points
-#: to signal a sustained 1σ shift (Siegmund's approximation, :func:`siegmund_arl`). A creep of r·σ
-#: per point is signalled once the mean has moved by roughly k + √(2·h·r) σ, far inside a limit
-#: several σ away.
+#: 1σ; h = 5 gives a two-sided in-control average run length of about 470 points (one false
+#: alarm per ~470 lots on a steady station: months of production) and about 10 points to
+#: signal a sustained 1σ shift (Siegmund's approximation, :func:`siegmund_arl`). h = 4 would
+#: halve the false-alarm interval (ARL₀ ≈ 170) for one point less of delay; a creep is caught by
+#: the accumulation of many small excesses, where the delay matters little. The self-starting
+#: form (the default) keeps these ARLs on short series; its running mean follows a creep only
+#: half-way, so a creep still leaves every new point ahead of it (tests: a table zero creeping
+#: to its limit over 20 lots with lot-to-lot noise of a tenth of the limit alarms by lot 16).
 CUSUM_K = 0.5
 CUSUM_H = 5.0
 
@@ -389,17 +392,20 @@ def two_sided_arl(shift: float, k: float = CUSUM_K, h: float = CUSUM_H) -> float
 
 @dataclass(frozen=True)
 class DriftAlarm:
-    """A two-sided tabular CUSUM on a series (unit of the series for ``target`` and ``sigma``;
-    ``k_sigma``, ``h_sigma`` in σ). ``target`` is the mean of the first ``baseline`` points
-    unless given, ``sigma`` the series' MR̄/d2 (moving ranges barely feel a slow drift, so a
-    creep does not inflate σ and hide itself). ``first_alarm`` is the index where C⁺ or C⁻ first
-    exceeds h (None: no alarm), ``direction`` +1 upwards, −1 downwards; ``alarms`` every index
-    past h. ``arl0`` and ``arl_1sigma`` are the design's two-sided average run lengths."""
+    """A two-sided tabular CUSUM on a series (``target`` and ``sigma`` in the series' unit;
+    ``k_sigma``, ``h_sigma`` in σ). ``method`` ``"cusum"``: target and σ were given;
+    ``"self-starting cusum"`` (Hawkins 1987): each point is judged against the mean and sd of
+    the points before it, so nothing has to be known or estimated from a baseline, and the
+    standardized points are exactly independent N(0, 1) while the process is steady — the
+    ARLs below hold from the third point on, however short the series. ``first_alarm`` is the
+    index where C⁺ or C⁻ first exceeds h (None: no alarm), ``direction`` +1 upwards, −1
+    downwards; ``alarms`` every index past h. ``arl0`` and ``arl_1sigma`` are the design's
+    two-sided average run lengths (points)."""
 
+    method: str
     n: int
     target: float | None
     sigma: float | None
-    baseline: int
     k_sigma: float
     h_sigma: float
     arl0: float
@@ -416,25 +422,60 @@ class DriftAlarm:
         return _dict(self)
 
 
+def self_starting_scores(x: Sequence[float] | NDArray[np.float64]) -> NDArray[np.float64]:
+    """Hawkins' self-starting standardization (D. M. Hawkins, "Self-starting CUSUM charts for
+    location and scale", The Statistician 36, 1987, pp. 299–316): for the point after i ≥ 2
+    earlier ones, T = (x − x̄)/s·√(i/(i + 1)) follows Student's t with i − 1 degrees of freedom
+    when every point is N(μ, σ²), and U = Φ⁻¹(F_t(T)) is N(0, 1), independent of the other
+    U's. The first two points have no score (0). Where the earlier points have no spread the
+    score is 0 (nothing to judge against); scores are clipped to ±8."""
+    v = np.asarray(x, dtype=float)
+    n = v.size
+    u = np.zeros(n)
+    if n < 3:
+        return u
+    c = v - v[0]  # centred once: the running sums of squares keep their precision
+    s1 = np.cumsum(c)
+    s2 = np.cumsum(c * c)
+    i = np.arange(2, n, dtype=float)  # the number of earlier points for index 2…n−1
+    mean = s1[1:-1] / i
+    var = np.maximum((s2[1:-1] - i * mean * mean) / (i - 1.0), 0.0)
+    sd = np.sqrt(var)
+    scale = float(np.abs(c).max()) or 1.0
+    ok = sd > 1e-12 * scale
+    t = np.zeros_like(sd)
+    t[ok] = (c[2:][ok] - mean[ok]) / sd[ok] * np.sqrt(i[ok] / (i[ok] + 1.0))
+    score = np.zeros_like(sd)
+    # Φ⁻¹(F_t) through the survival function on the upper side keeps the tails exact
+    pos = ok & (t > 0)
+    neg = ok & (t <= 0)
+    score[pos] = -stats.norm.ppf(stats.t.sf(t[pos], i[pos] - 1.0))
+    score[neg] = stats.norm.ppf(stats.t.cdf(t[neg], i[neg] - 1.0))
+    u[2:] = np.clip(score, -8.0, 8.0)
+    return u
+
+
 def cusum_drift(series: Sequence[float] | NDArray[np.float64], *, target: float | None = None,
-                sigma: float | None = None, baseline: int | None = None,
-                k: float = CUSUM_K, h: float = CUSUM_H) -> DriftAlarm:
+                sigma: float | None = None, k: float = CUSUM_K,
+                h: float = CUSUM_H) -> DriftAlarm:
     """Two-sided CUSUM drift alarm of a series in time order (NaN points are skipped: the
-    indexes returned are those of the input). ``baseline`` defaults to min(20, max(3, n//4))
-    points. Fewer than 3 finite points, or no spread, give no alarm."""
+    indexes returned are those of the input). With ``target`` and ``sigma`` the points are
+    standardized by them; without, the chart is self-starting (:func:`self_starting_scores`).
+    Fewer than 3 finite points give no alarm."""
     x_all = np.asarray(series, dtype=float)
     keep = np.flatnonzero(np.isfinite(x_all))
     x = x_all[keep]
     n = int(x.size)
-    base = baseline if baseline is not None else min(20, max(3, n // 4))
+    known = target is not None and sigma is not None
+    method = "cusum" if known else "self-starting cusum"
     arl0, arl1 = two_sided_arl(0.0, k, h), two_sided_arl(1.0, k, h)
-    if n < 3:
-        return DriftAlarm(n, target, sigma, base, k, h, arl0, arl1, None, 0, ())
-    mu = float(np.mean(x[:max(1, min(base, n))])) if target is None else float(target)
-    sd = float(np.abs(np.diff(x)).mean()) / D2_PAIR if sigma is None else float(sigma)
-    if not sd > 0:
-        return DriftAlarm(n, mu, sd, base, k, h, arl0, arl1, None, 0, ())
-    z = (x - mu) / sd
+    if n < 3 or (known and not (sigma is not None and sigma > 0)):
+        return DriftAlarm(method, n, target, sigma, k, h, arl0, arl1, None, 0, ())
+    if known:
+        assert target is not None and sigma is not None
+        z = (x - target) / sigma
+    else:
+        z = self_starting_scores(x)
     hi = lo = 0.0
     alarms: list[int] = []
     first: int | None = None
@@ -447,4 +488,5 @@ def cusum_drift(series: Sequence[float] | NDArray[np.float64], *, target: float 
             if first is None:
                 first = int(keep[i])
                 direction = 1 if hi > h else -1
-    return DriftAlarm(n, mu, sd, base, k, h, arl0, arl1, first, direction, tuple(alarms))
+    return DriftAlarm(method, n, target, sigma, k, h, arl0, arl1, first, direction,
+                      tuple(alarms))

@@ -12,12 +12,13 @@ Which attempts count where:
   are taken in the order the attempts started: the within-σ (MR̄/d2) and the rules depend on it.
 * **yield** is the share of units whose current attempt is PASS; **first-pass yield** the share
   whose attempt 1 is PASS (of the units whose attempt 1 is in the selection).
-* **station health** uses *every* attempt (the station measured the table on each): the table
-  zero (mean over the attempt's axes of ``table_zero_deg``, reversal plans only), the residual
-  RMS (mean over axes, m/s²), the station time per attempt (s) and the retries summed per lot,
-  each with a CUSUM drift alarm (:func:`harness.core.spc.cusum_drift`). The table zero is
-  judged against ``limits.table_zero_deg`` if the spec has one, else ``limits.misalignment_deg``
-  (the table zero is part of every misalignment a single mounting measures).
+* **station health** uses *every* attempt (the station measured the table on each), lot by
+  lot in the order the lots started: the table zero (mean over the lot's attempts and axes of
+  ``table_zero_deg``, reversal plans only, °), the residual RMS (mean, m/s²), the station time
+  per unit (mean ``station_time_s``, s) and the retries (summed per lot), each with a CUSUM
+  drift alarm (:func:`harness.core.spc.cusum_drift`). The table zero is judged against
+  ``limits.table_zero_deg`` if the spec has one, else ``limits.misalignment_deg`` (the table
+  zero is part of every misalignment a single mounting measures).
 
 :func:`spc_from_records` is the single entry point; records are validated first and a bad one
 is refused with one line naming its index and field.
@@ -191,8 +192,8 @@ class ProductYield:
 
 @dataclass(frozen=True)
 class HealthSeries:
-    """One station-health series in time order: ``per`` is ``attempt`` or ``lot``, ``labels``
-    the unit (``unit#attempt``) or lot of each point, ``values`` in ``unit``; ``limit`` the spec
+    """One station-health series in time order: ``per`` is ``lot`` (one point per lot),
+    ``labels`` and ``lots`` the lot of each point, ``values`` in ``unit``; ``limit`` the spec
     limit it is judged against (None: none applies) and ``drift`` its CUSUM alarm."""
 
     name: str
@@ -324,34 +325,38 @@ def _mean(values: list[float]) -> float:
 
 
 def _health(station: str, attempts: list[Attempt]) -> StationHealth:
-    labels = tuple(f"{a.unit}#{a.attempt}" for a in attempts)
-    lots = tuple(a.lot for a in attempts)
+    """Per lot, in the order the lots started: the mean table zero, residual RMS and station
+    time of the lot's attempts, and the retries summed over them. Lot by lot, not attempt by
+    attempt: a station drifts over days, and a CUSUM over 10⁵ single attempts would raise a
+    false alarm every few hundred (its in-control ARL) whatever the station did."""
+    by_lot: dict[str, list[Attempt]] = {}
+    for a in attempts:
+        by_lot.setdefault(a.lot, []).append(a)
+    lots = tuple(by_lot)
     tz: list[float] = []
     rms: list[float] = []
-    for a in attempts:
-        tz.append(_mean([v for e in a.axes.values()
+    times: list[float] = []
+    retries: list[float] = []
+    for lot in lots:
+        group = by_lot[lot]
+        tz.append(_mean([v for a in group for e in a.axes.values()
                          if (v := _value(e, "table_zero_deg")) is not None]))
-        rms.append(_mean([v for e in a.axes.values()
+        rms.append(_mean([v for a in group for e in a.axes.values()
                           if (v := _value(e, "residual_rms_mps2")) is not None]))
-    times = [math.nan if a.station_time_s is None else a.station_time_s for a in attempts]
-    retries: dict[str, int] = {}
-    for a in attempts:
-        retries[a.lot] = retries.get(a.lot, 0) + a.retries
+        times.append(_mean([a.station_time_s for a in group if a.station_time_s is not None]))
+        retries.append(float(sum(a.retries for a in group)))
     limit_tz = _limit(attempts[-1].limits, "table_zero_deg") if attempts else None
     series = []
     for name, unit, vals, lim in (("table_zero_deg", "deg", tz, limit_tz),
                                   ("residual_rms_mps2", "m/s²", rms, None),
-                                  ("station_time_s", "s", times, None)):
+                                  ("station_time_s", "s", times, None),
+                                  ("retries_per_lot", "retries", retries, None)):
         if all(math.isnan(v) for v in vals):
             continue
         # drift is judged from the series' own start (a station's table zero need not be
         # nil, only steady); a zero that is off from the first lot is the limit's business
-        series.append(HealthSeries(name, unit, "attempt", labels, lots, tuple(vals), lim,
+        series.append(HealthSeries(name, unit, "lot", lots, lots, tuple(vals), lim,
                                    cusum_drift(vals)))
-    lot_names = tuple(retries)
-    series.append(HealthSeries("retries_per_lot", "retries", "lot", lot_names, lot_names,
-                               tuple(float(retries[lot]) for lot in lot_names), None,
-                               cusum_drift([float(retries[lot]) for lot in lot_names])))
     return StationHealth(station, tuple(series))
 
 
