@@ -46,10 +46,13 @@ def simulated_records(n_records: int, *, seed: int = 1, lot_size: int = 50,
                       station: str = "sim", axes: Sequence[str] = ("X", "Y", "Z"),
                       table_zero_creep_deg_per_lot: float = 0.0,
                       table_zero_sd_deg: float = 0.01,
+                      table_zero_lot_sd_deg: float = 0.0,
                       start_ms: int = 1_766_000_000_000) -> list[dict[str, Any]]:
     """Attempt records shaped as ``harness db query --json`` prints them: normal numbers well
     inside :data:`LIMITS`, a retest (attempt 2, after a FAIL) for ``retest_fraction`` of the
-    units, and the table zero creeping by ``table_zero_creep_deg_per_lot`` each lot."""
+    units, and the table zero creeping by ``table_zero_creep_deg_per_lot`` each lot, with a
+    lot-to-lot scatter of ``table_zero_lot_sd_deg`` and a unit-to-unit one of
+    ``table_zero_sd_deg``."""
     rng = np.random.default_rng(seed)
     out: list[dict[str, Any]] = []
     t = start_ms
@@ -58,7 +61,8 @@ def simulated_records(n_records: int, *, seed: int = 1, lot_size: int = 50,
     while len(out) < n_records:
         lot_no += 1
         lot = f"L{lot_no:04d}"
-        tz_lot = table_zero_creep_deg_per_lot * (lot_no - 1)
+        tz_lot = (table_zero_creep_deg_per_lot * (lot_no - 1)
+                  + (rng.normal(0.0, table_zero_lot_sd_deg) if table_zero_lot_sd_deg else 0.0))
         for _ in range(lot_size):
             if len(out) >= n_records:
                 break

@@ -306,6 +306,10 @@ def capability(values: Sequence[float] | NDArray[np.float64],
     mean = float(x.mean())
     sd = float(x.std(ddof=1))
     sigma_w = float(np.abs(np.diff(x)).mean()) / D2_PAIR
+    # equal values leave a rounding-level sd (1e-17), not a process spread: count it as none
+    tiny = 1e-12 * max(float(np.abs(x).max()), lim or 0.0)
+    sd = sd if sd > tiny else 0.0
+    sigma_w = sigma_w if sigma_w > tiny else 0.0
     nu = moving_range_dof(n)
     cp = cpk = pp = ppk = None
     cp_ci = cpk_ci = ppk_ci = None

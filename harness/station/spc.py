@@ -58,6 +58,8 @@ LIMIT_FALLBACK: Mapping[str, str] = {"direction_error_deg": "misalignment_deg",
 #: Most points an I-MR or X̄–S result keeps for plotting (the latest); the statistics use all.
 PLOT_POINTS = 2000
 
+#: The per-axis numbers SPC reads (each a number or null in a record).
+_AXIS_NUMBERS = (*PARAMETERS, "table_zero_deg", "residual_rms_mps2")
 _REQUIRED: tuple[tuple[str, type | tuple[type, ...]], ...] = (
     ("unit", str), ("attempt", int), ("lot", str), ("product", str), ("station_id", str),
     ("started_utc_ms", int), ("verdict", str), ("axes", dict), ("limits", dict))
@@ -107,6 +109,11 @@ def _attempt(i: int, rec: Any) -> Attempt:
     for name, entry in rec["axes"].items():
         if not isinstance(entry, Mapping):
             raise InputError(f"{where}: field 'axes.{name}' must be an object, got {entry!r}")
+        for key in _AXIS_NUMBERS:
+            v = entry.get(key)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise InputError(f"{where}: field 'axes.{name}.{key}' must be a number or "
+                                 f"null, got {v!r}")
     resumed = rec.get("resumed", 0) or 0
     retries = rec.get("retries", 0) or 0
     if isinstance(resumed, bool) or not isinstance(resumed, int):
@@ -393,9 +400,12 @@ def spc_from_records(records: Sequence[Any], product: str | None = None,
     groups: dict[tuple[str, str, str, str], list[tuple[float, Attempt]]] = {}
     for a in cur:
         for axis, entry in a.axes.items():
+            # a 3-D axis's misalignment_deg is its direction error under the per-axis name:
+            # charted once, as direction_error_deg
+            three_d = entry.get("direction_error_deg") is not None
             for name in PARAMETERS:
                 v = _value(entry, name)
-                if v is None:
+                if v is None or (three_d and name == "misalignment_deg"):
                     continue
                 gkey = (a.product, a.station, axis, name)
                 groups.setdefault(gkey, []).append((v, a))
