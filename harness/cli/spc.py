@@ -22,7 +22,7 @@ def register(sub: Any) -> None:
         "spc", help="SPC over attempt records: capability, control charts, yield, station health",
         description="Statistical process control over attempt records: per product, station, "
                     "axis and parameter the I-MR and X̄–S charts with Western Electric rules "
-                    "and Cp, Cpk, Ppk with 95 %% intervals against the spec's limits (each "
+                    "and Cp, Cpk, Ppk with 95 % intervals against the spec's limits (each "
                     "unit's current, latest attempt), yield and first-pass yield per product, "
                     "and station health lot by lot (table zero, residual RMS, station time per "
                     "unit, retries) with CUSUM drift alarms. Prints a summary, or JSON with "
