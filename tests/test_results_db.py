@@ -11,7 +11,9 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from harness.cli import main
@@ -52,10 +54,10 @@ def reports(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def _query(capsys: pytest.CaptureFixture[str], *args: str) -> list[dict[str, object]]:
+def _query(capsys: pytest.CaptureFixture[str], *args: str) -> list[dict[str, Any]]:
     capsys.readouterr()
     assert main(["db", "query", "--json", *args]) == 0
-    out: list[dict[str, object]] = json.loads(capsys.readouterr().out)
+    out: list[dict[str, Any]] = json.loads(capsys.readouterr().out)
     return out
 
 
@@ -229,3 +231,32 @@ def test_db_usage_errors_are_one_line(tmp_path: Path,
     assert len(err) == 1 and err[0].startswith("harness db: --db 'mysql://x/y'")
     assert main(["db", "init", "--db", f"sqlite:///{tmp_path}/no/such/x.sqlite"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_spc_reads_the_database_and_its_cpk_is_the_query_outputs(
+        reports: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """harness spc over the database equals harness spc over `db query --json`'s records, and
+    each Cpk is an independent computation from those records."""
+    assert main(["db", "sync", "--reports-dir", str(reports)]) in (0, 1)
+    capsys.readouterr()
+    records = _query(capsys, "--reports-dir", str(reports))
+    assert main(["spc", "--reports-dir", str(reports), "--json"]) in (0, 1)
+    from_db = json.loads(capsys.readouterr().out)
+    path = tmp_path / "records.json"
+    path.write_text(json.dumps(records), encoding="utf-8")
+    assert main(["spc", "--records", str(path), "--json"]) in (0, 1)
+    assert json.loads(capsys.readouterr().out) == from_db
+    # each unit's current attempt is its latest; the chart's order is the attempts' start
+    latest: dict[str, Any] = {}
+    for r in sorted(records, key=lambda r: (r["started_utc_ms"], r["attempt"], r["resumed"])):
+        latest[str(r["unit"])] = r
+    current = sorted(latest.values(), key=lambda r: (r["started_utc_ms"], r["attempt"]))
+    for p in from_db["parameters"]:
+        values = [float(r["axes"][p["axis"]][p["parameter"]]) for r in current
+                  if r["axes"][p["axis"]][p["parameter"]] is not None]
+        limit = float(current[-1]["limits"][p["parameter"]])
+        x = np.array(values)
+        sigma_within = np.mean(np.abs(np.diff(x))) / (2 / np.sqrt(np.pi))  # MR̄ / d2 (n = 2)
+        want = min(limit - x.mean(), x.mean() + limit) / (3 * sigma_within)
+        assert p["n"] == len(values)
+        assert abs(p["cpk"] - want) <= 1e-9 * max(1.0, abs(want)), (p["axis"], p["parameter"])

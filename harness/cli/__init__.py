@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         plan,
         scan,
         simulate,
+        spc,
         station,
     )
 
@@ -52,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in (accept, fit, layout, plan, scan, simulate, check, station, keys, compensate,
-                   export, db):
+                   export, db, spc):
         module.register(sub)
     return parser
 

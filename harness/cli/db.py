@@ -106,7 +106,7 @@ def _reports(args: argparse.Namespace) -> Path:
     return args.reports_dir if args.reports_dir is not None else Path.cwd() / "reports"
 
 
-def _engine(args: argparse.Namespace, *, migrate: bool = True) -> Any:
+def engine_for(args: argparse.Namespace, *, migrate: bool = True) -> Any:
     from harness.station.results.db import init_db, make_engine, resolve_url, shown
 
     url = resolve_url(args.db, _reports(args))
@@ -131,7 +131,7 @@ def _unreached(url: str, exc: BaseException) -> DatabaseError:
 def run_init(args: argparse.Namespace) -> int:
     from harness.station.results.db import current_revision, shown
 
-    engine = _engine(args)
+    engine = engine_for(args)
     print(f"{shown(str(engine.url))}: at revision {current_revision(engine)}")
     return 0
 
@@ -147,7 +147,7 @@ def run_ingest(args: argparse.Namespace) -> int:
         raise InputError(f"{missing}: no such file")
     if not paths:
         raise InputError(f"{args.paths[0]}: no passport there")
-    engine = _engine(args)
+    engine = engine_for(args)
     worst = 0
     for path in paths:
         try:
@@ -168,7 +168,7 @@ def run_sync(args: argparse.Namespace) -> int:
     reports = _reports(args)
     if not reports.is_dir():
         raise InputError(f"--reports-dir {reports}: not a folder")
-    engine = _engine(args)
+    engine = engine_for(args)
     try:
         result = queue.sync(reports, lambda p: (
             (r := ingest_passport(engine, p, trust)).status, r.line()))
@@ -190,7 +190,7 @@ def _selected(args: argparse.Namespace) -> list[dict[str, Any]]:
         since_utc_ms=None if args.since is None else parse_date_ms(args.since, "--since"),
         until_utc_ms=None if args.until is None else parse_date_ms(args.until, "--until",
                                                                    end=True))
-    engine = _engine(args)
+    engine = engine_for(args)
     try:
         return query_attempts(engine, filters)
     except Exception as exc:

@@ -3,8 +3,10 @@ Ppk with 95 % intervals), I-MR and X̄–S charts with Western Electric rules, y
 first-pass yield, station health with drift alarms — as JSON or a static HTML dashboard (the
 numbers are :mod:`harness.station.spc`'s, the page :mod:`harness.station.dashboard`'s).
 
-The records are a JSON list of attempt objects as ``harness db query --json`` prints them,
-read from ``--records FILE`` (``-`` for standard input)."""
+The records are the results database's attempts (``--db URL``, default ``HARNESS_DB``, else the
+SQLite file of ``--reports-dir``, as every ``harness db`` command), or a JSON list of attempt
+objects as ``harness db query --json`` prints them, read from ``--records FILE`` (``-`` for
+standard input)."""
 
 from __future__ import annotations
 
@@ -28,9 +30,16 @@ def register(sub: Any) -> None:
                     "unit, retries) with CUSUM drift alarms. Prints a summary, or JSON with "
                     "--json; -o writes the HTML dashboard. Exit 0 done, 1 a station-health "
                     "drift alarm fired, 2 bad input.")
-    p.add_argument("--records", type=Path, metavar="FILE", required=True,
-                   help="a JSON list of attempt records (as 'harness db query --json' prints "
-                        "them); - reads standard input")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--records", type=Path, metavar="FILE",
+                     help="a JSON list of attempt records (as 'harness db query --json' prints "
+                          "them) instead of the database; - reads standard input")
+    src.add_argument("--db", metavar="URL",
+                     help="sqlite:///FILE or postgresql+psycopg://USER@HOST/DB (default: "
+                          "HARNESS_DB, else <reports>/results.sqlite)")
+    p.add_argument("--reports-dir", type=Path, metavar="DIR",
+                   help="reports root whose results.sqlite is the default database (default: "
+                        "./reports, as harness accept --sim)")
     p.add_argument("--product", metavar="P", help="only this product")
     p.add_argument("--station", metavar="S", help="only this station id")
     p.add_argument("--since", metavar="DATE",
@@ -65,6 +74,14 @@ def load_records(path: Path) -> list[Any]:
     return data
 
 
+def _from_db(args: argparse.Namespace) -> list[Any]:
+    """Every attempt of the results database (filtered by spc itself, as for --records)."""
+    from harness.cli.db import engine_for
+    from harness.station.results.query import query_attempts
+
+    return list(query_attempts(engine_for(args)))
+
+
 def _summary(report: Any) -> str:
     lines = [f"{report.n_records} attempt records, {report.n_units} units "
              "(capability from each unit's current attempt)"]
@@ -96,7 +113,7 @@ def _summary(report: Any) -> str:
 def run(args: argparse.Namespace) -> int:
     from harness.station.spc import spc_from_records
 
-    records = load_records(args.records)
+    records = load_records(args.records) if args.records is not None else _from_db(args)
     report = spc_from_records(records, product=args.product, station=args.station,
                               since=args.since)
     if args.output is not None:
