@@ -19,6 +19,7 @@ import matplotlib
 matplotlib.use("Agg")  # no display on a station PC service or in CI
 import matplotlib.pyplot as plt
 
+from harness.station.report_labels import BASE_STYLE
 from harness.station.report_plots import _RC, WIDTH_IN, _plain_ticks, _svg
 from harness.station.spc import HealthSeries, ParameterSpc, SpcReport, StationHealth
 
@@ -32,14 +33,7 @@ LABELS: dict[str, tuple[str, str]] = {
     "station_time_s": ("station time per unit", "s"), "retries_per_lot": ("retries per lot",
                                                                              "retries")}
 
-_STYLE = """
-body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;padding:0 1em;
- color:#222;font-size:15px;line-height:1.4}
-h1{font-size:1.6em;margin:0.3em 0} h2{margin-top:1.6em;border-bottom:1px solid #ccc}
-table{border-collapse:collapse;margin:0.5em 0 1.2em}
-td,th{border:1px solid #bbb;padding:0.25em 0.6em;text-align:right;vertical-align:top;
- white-space:nowrap}
-th{background:#eee} td.l,th.l{text-align:left;white-space:normal}
+_STYLE = BASE_STYLE + """
 td.low{background:#fdd;font-weight:bold} td.alarm{color:#b00;font-weight:bold}
 figure{margin:0.5em 0 1.5em} figure svg{width:100%;height:auto}
 figcaption{font-size:0.9em;color:#444} code{font-size:0.9em;color:#555}

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.station.report_labels import (
+    BASE_STYLE,
     DASH,
     PARAMETERS,
     check_columns,
@@ -28,15 +29,7 @@ from harness.station.report_labels import (
 )
 from harness.station.report_plots import codes_figure, convergence_figure, runs_figure
 
-_STYLE = """
-body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;padding:0 1em;
- color:#222;font-size:15px;line-height:1.4}
-h1{font-size:1.6em;margin:0.3em 0} h2{margin-top:1.6em;border-bottom:1px solid #ccc}
-table{border-collapse:collapse;margin:0.5em 0 1.2em}
-td,th{border:1px solid #bbb;padding:0.25em 0.6em;text-align:right;vertical-align:top;
- white-space:nowrap}
-th{background:#eee} td.l,th.l{text-align:left;white-space:normal}
-.PASS{color:#060;font-weight:bold}.FAIL{color:#b00;font-weight:bold}
+_STYLE = BASE_STYLE + """.PASS{color:#060;font-weight:bold}.FAIL{color:#b00;font-weight:bold}
 .ERROR,.INCOMPLETE{color:#a60;font-weight:bold} tr.fail td{background:#fdd}
 .summary{border:2px solid #888;border-radius:6px;padding:0.6em 1em;margin:0.8em 0 1.2em}
 .s-FAIL{border-color:#b00;background:#fff5f5}.s-PASS{border-color:#060;background:#f5fff5}

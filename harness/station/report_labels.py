@@ -108,3 +108,15 @@ def check_columns(check: Mapping[str, Any]) -> tuple[str, str]:
         return DASH, with_unit(plain(u), unit)
     r = round_to_u(float(value), float(u))  # has_u: u is a positive number
     return with_unit(r.value, unit), with_unit(r.u, unit)
+
+
+#: The page style the unit, lot and dashboard pages share (each adds its own rules).
+BASE_STYLE = """
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;padding:0 1em;
+ color:#222;font-size:15px;line-height:1.4}
+h1{font-size:1.6em;margin:0.3em 0} h2{margin-top:1.6em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:0.5em 0 1.2em}
+td,th{border:1px solid #bbb;padding:0.25em 0.6em;text-align:right;vertical-align:top;
+ white-space:nowrap}
+th{background:#eee} td.l,th.l{text-align:left;white-space:normal}
+"""
