@@ -76,6 +76,7 @@ BENCHMARKS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("fit3d", "benchmarks.bench_fit3d", ("efficiency", "station_time")),
     ("assembly", "benchmarks.bench_assembly", ("coverage_2u",
                                                "vector_ratio_realized_over_predicted")),
+    ("results", "benchmarks.bench_results", ("ingest_per_s", "spc_s")),
 )
 TEST_COMMAND: tuple[str, ...] = ("-m", "pytest", "--sim", "-q", "-p", "no:cacheprovider")
 REFERENCE_ITERATIONS = 20_000
