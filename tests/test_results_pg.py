@@ -3,8 +3,9 @@ a temporary data directory (``initdb``/``pg_ctl``): migrations, verified ingest,
 and queries as on SQLite; four ``harness accept --sim`` processes sealing into one server at
 once (every attempt once, migrations raced under the advisory lock); the server stopped in
 the middle of a lot (the lot still seals, its passports queue, ``harness db sync`` uploads
-them after the restart, a second sync nothing). Skipped, with the reason, when the binaries are missing (failed
-when ``CI=true``: CI installs them)."""
+them after the restart, a second sync nothing); the scale benchmark's measurement on both
+backends. Skipped, with the reason, when the binaries are missing (failed when ``CI=true``:
+CI installs them)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from sqlalchemy import text
 from harness.cli import main
 from harness.station.keys import trust_from
 from harness.station.results import queue
-from harness.station.results.db import current_revision, init_db, make_engine
+from harness.station.results.db import current_revision, default_url, init_db, make_engine
 from harness.station.results.ingest import ingest_passport, passport_paths
 from harness.station.results.query import Filters, count_attempts, query_attempts
 
@@ -294,3 +295,21 @@ def test_a_server_stopped_mid_lot(pg_server: PgServer, tmp_path: Path,
     assert _sync_summary(url, root, capsys) == \
         "0 uploaded, 0 in the database already, 0 refused, 0 waiting"
     assert len(_query(url, capsys)) == len(passports) == 4
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_the_scale_benchmark_reads_back_what_it_ingested(backend: str, tmp_path: Path,
+                                                         request: pytest.FixtureRequest) -> None:
+    from benchmarks.bench_results import measure, unit_records
+
+    records = unit_records(120)
+    assert len({r["unit"] for r in records}) == 120 < len(records)
+    url = (default_url(tmp_path) if backend == "sqlite" else
+           request.getfixturevalue("pg_server").database("bench_results"))
+    got = measure(url, records, single=20)
+    assert (got["n_attempts"], got["n_units"]) == (len(records), 120)
+    assert got["ingest_per_s"] > 0 and got["ingest_per_s_single"] > 0
+    assert got["spc_s"] == pytest.approx(got["query_s"] + got["spc_only_s"])
+    # a second ingest of the same records finds every digest present: measure refuses it
+    with pytest.raises(RuntimeError, match="queried back"):
+        measure(url, records[:10], single=5)
