@@ -310,6 +310,7 @@ def test_the_scale_benchmark_reads_back_what_it_ingested(backend: str, tmp_path:
     assert (got["n_attempts"], got["n_units"]) == (len(records), 120)
     assert got["ingest_per_s"] > 0 and got["ingest_per_s_single"] > 0
     assert got["spc_s"] == pytest.approx(got["query_s"] + got["spc_only_s"])
-    # a second ingest of the same records finds every digest present: measure refuses it
+    # a re-ingest writes nothing (every digest is present): the rows no longer match the
+    # records given, and measure says so rather than time the wrong set
     with pytest.raises(RuntimeError, match="queried back"):
         measure(url, records[:10], single=5)
