@@ -27,6 +27,12 @@ server started for the run in a temporary data directory (its default, durable s
   for :data:`N_UNITS` (10⁵) units, about 103 000 attempts. ``--check`` exits with status 1
   when it is missed on any backend.
 
+- **full-size passports**: the same on SQLite for :data:`N_UNITS_QUICK` units with each
+  passport text padded (JSON white space) to :data:`PASSPORT_BYTES`, a real sealed passport's
+  size (10⁵ of them would be 6 GB): ``full_passports`` → ``query_s`` against the small
+  passports' (``query_over_small``), what storing the passport whole costs a query that reads
+  the attempt rows.
+
 ``--quick`` uses 10⁴ units. ``run(quick)`` returns the figures as a dict: ``ingest_per_s`` and
 ``spc_s`` (SQLite), the same and more per backend under ``backends``.
 """
@@ -65,6 +71,9 @@ N_UNITS_QUICK = 10_000
 SINGLE = 2_000
 #: attempts per transaction for the rest
 BATCH = 1_000
+#: bytes of a simulated station's sealed passport (two runs per unit; four give more), what
+#: the database stores whole beside the numbers
+PASSPORT_BYTES = 60_000
 
 
 def unit_records(n_units: int, seed: int = 1) -> list[dict[str, Any]]:
@@ -129,12 +138,16 @@ def postgresql_server() -> Iterator[tuple[str | None, str]]:
         shutil.rmtree(base, ignore_errors=True)
 
 
-def measure(url: str, records: list[dict[str, Any]], single: int) -> dict[str, Any]:
-    """Ingest ``records`` into the (empty) database at ``url``, then time query + spc."""
+def measure(url: str, records: list[dict[str, Any]], single: int,
+            passport_bytes: int = 0) -> dict[str, Any]:
+    """Ingest ``records`` into the (empty) database at ``url``, then time query + spc. Each
+    stored passport text is the record's JSON, padded with JSON white space to
+    ``passport_bytes`` when that is longer."""
     engine = make_engine(url)
     try:
         init_db(engine)
         texts = [json.dumps(r, sort_keys=True) for r in records]
+        texts = [t + " " * (passport_bytes - len(t)) for t in texts]
         t0 = time.perf_counter()
         for r, text in zip(records[:single], texts[:single], strict=True):
             with engine.begin() as conn:
@@ -180,12 +193,38 @@ def run(quick: bool = False) -> dict[str, Any]:
     with postgresql_server() as (url, why):
         backends["postgresql"] = (measure(url, records, single) if url is not None
                                   else {"skipped": True, "reason": why})
+    # The same on SQLite with passports of a real one's size, on N_UNITS_QUICK units only
+    # (10⁵ of them would be 6 GB): what storing the passport whole costs the query.
+    probe = unit_records(N_UNITS_QUICK)
+    with tempfile.TemporaryDirectory(prefix="bench-results-full-") as tmp:
+        full = measure(default_url(Path(tmp)), probe, min(single, len(probe)),
+                       passport_bytes=PASSPORT_BYTES)
     lite = backends["sqlite"]
+    small = lite if quick else measure_small(records, single)
     measured = [b for b in backends.values() if not b.get("skipped")]
     return {"n_units": n_units, "n_attempts": len(records), "single": single, "batch": BATCH,
             "ingest_per_s": lite["ingest_per_s"],
             "ingest_per_s_single": lite["ingest_per_s_single"], "spc_s": lite["spc_s"],
-            "target_s": TARGET_S, "ok": all(b["ok"] for b in measured), "backends": backends}
+            "target_s": TARGET_S, "ok": all(b["ok"] for b in measured), "backends": backends,
+            "full_passports": {
+                "n_units": N_UNITS_QUICK, "passport_bytes": PASSPORT_BYTES,
+                "ingest_per_s": full["ingest_per_s"], "query_s": full["query_s"],
+                "query_s_small_passports": small["query_s"],
+                "query_over_small": full["query_s"] / small["query_s"]}}
+
+
+def measure_small(records: list[dict[str, Any]], single: int) -> dict[str, Any]:
+    """:func:`measure` on SQLite of the first :data:`N_UNITS_QUICK` units of ``records`` with
+    small passports: the probe's baseline."""
+    units: set[str] = set()
+    head = []
+    for r in records:
+        units.add(r["unit"])
+        if len(units) > N_UNITS_QUICK:
+            break
+        head.append(r)
+    with tempfile.TemporaryDirectory(prefix="bench-results-small-") as tmp:
+        return measure(default_url(Path(tmp)), head, min(single, len(head)))
 
 
 def markdown(r: dict[str, Any]) -> str:
@@ -201,8 +240,14 @@ def markdown(r: dict[str, Any]) -> str:
             continue
         rows.append(f"| {name} | {b['ingest_per_s_single']:,.0f} | {b['ingest_per_s']:,.0f} | "
                     f"{b['query_s']:.2f} | {b['spc_only_s']:.2f} | {b['spc_s']:.2f} |")
+    f = r["full_passports"]
     rows += ["", f"- target: query + spc ≤ {r['target_s']:g} s: "
-                 f"{'met' if r['ok'] else 'NOT met'}"]
+                 f"{'met' if r['ok'] else 'NOT met'}",
+             f"- passports of a real one's size ({f['passport_bytes'] / 1e3:.0f} kB, "
+             f"{f['n_units']:,} units, SQLite): query {f['query_s']:.2f} s, "
+             f"{f['query_over_small']:.1f}× the small passports' "
+             f"{f['query_s_small_passports']:.2f} s; "
+             f"ingest {f['ingest_per_s']:,.0f} attempts/s"]
     return "\n".join(rows)
 
 
