@@ -77,6 +77,7 @@ BENCHMARKS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("assembly", "benchmarks.bench_assembly", ("coverage_2u",
                                                "vector_ratio_realized_over_predicted")),
     ("results", "benchmarks.bench_results", ("ingest_per_s", "spc_s")),
+    ("spc", "benchmarks.bench_spc", ("spc_s", "ok")),
 )
 TEST_COMMAND: tuple[str, ...] = ("-m", "pytest", "--sim", "-q", "-p", "no:cacheprovider")
 REFERENCE_ITERATIONS = 20_000
@@ -292,7 +293,11 @@ TITLES = {"efficiency": "Estimator efficiency (bench_efficiency)",
           "batch": "Batch fit throughput (bench_batch)",
           "planner": "Planner (bench_planner)",
           "csv": "Sweep CSV reading (bench_csv)",
-          "signing": "Signing and verification (bench_signing)"}
+          "signing": "Signing and verification (bench_signing)",
+          "fit3d": "3-D fit against its bound, and the mounting plan's station time (bench_fit3d)",
+          "assembly": "Assembly passports against the simulated truth (bench_assembly)",
+          "results": "Results database at scale (bench_results)",
+          "spc": "SPC over 10⁵ attempt records (bench_spc)"}
 OWN_MARKDOWN: dict[str, Callable[[dict[str, Any], float], str]] = {
     "accept": _accept_markdown, "batch": _batch_markdown}
 

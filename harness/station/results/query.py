@@ -81,7 +81,9 @@ def query_attempts(engine: Any, filters: Filters = Filters()) -> list[dict[str, 
 
     ids = _select(filters).subquery()
     with engine.connect() as conn:
-        rows = conn.execute(select(Attempt.__table__).where(Attempt.id.in_(select(ids.c.id)))
+        # the stored passport stays in the database: a query reads the record's numbers
+        columns = [c for c in Attempt.__table__.c if c.name != "passport_json"]
+        rows = conn.execute(select(*columns).where(Attempt.id.in_(select(ids.c.id)))
                             .order_by(Attempt.started_utc_ms, Attempt.unit,
                                       Attempt.attempt, Attempt.resumed, Attempt.id)).mappings()
         records: dict[int, dict[str, Any]] = {}
