@@ -1,7 +1,7 @@
 """The harness command line: one sub-command module per job (``accept`` with ``verify``,
 ``replay`` and ``report``; ``fit``, ``layout``, ``plan``, ``scan``, ``simulate``, ``check``,
 ``station``, ``keys``; ``compensate`` and ``export``, the firmware side of a 3-D passport;
-``db``, the results database) and
+``db``, the results database; ``serve``, the operator station in a browser) and
 :func:`main` here, errors as one line, exit codes per docs/design.md (0 success/all PASS, 1 a
 FAIL or an altered seal, 2 ERROR/INCOMPLETE/usage).
 
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         layout,
         plan,
         scan,
+        serve,
         simulate,
         spc,
         station,
@@ -53,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in (accept, fit, layout, plan, scan, simulate, check, station, keys, compensate,
-                   export, db, spc):
+                   export, db, spc, serve):
         module.register(sub)
     return parser
 

@@ -41,6 +41,13 @@ def register(sub: Any) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue the interrupted journals of --lot NAME")
     p.add_argument("--operator-script", metavar="FILE", help="answers to operator prompts")
+    p.add_argument("--operator", metavar="NAME",
+                   help="the operator's name or badge, written into every passport's "
+                        "traceability (default: terminal, or simulated operator with --sim)")
+    p.add_argument("--link-fds", metavar="R,W",
+                   help="the live stream and the operator's prompts over these inherited "
+                        "pipes instead of the terminal (what harness serve uses; "
+                        "harness.station.live)")
     p.add_argument("--sim-units", type=int, metavar="N",
                    help="simulated units (default: one per --unit, else 2)")
     p.add_argument("--sim-seed", type=int, metavar="S", help="simulation seed (default 0)")
@@ -134,6 +141,7 @@ def _pytest_args(args: argparse.Namespace) -> list[str]:
         out += ["--unit", u]
     for flag, value in (("--runs", args.runs), ("--reports-dir", args.reports_dir),
                         ("--lot", args.lot), ("--operator-script", args.operator_script),
+                        ("--operator", args.operator), ("--link-fds", args.link_fds),
                         ("--sim-units", args.sim_units), ("--sim-seed", args.sim_seed),
                         ("--sim-stage", args.sim_stage),
                         ("--sim-time-scale", args.sim_time_scale),
@@ -222,6 +230,10 @@ def run_accept(args: argparse.Namespace) -> int:
         check_url(args.db, "--db")
     if args.junitxml is not None:
         _check_junitxml(args.junitxml)
+    if args.link_fds is not None:
+        from harness.station.live import parse_link_fds
+
+        parse_link_fds(args.link_fds)
     reports = checked.reports_dir
     if args.sim and args.reports_dir is None:
         try:

@@ -23,7 +23,7 @@ import os
 import signal
 import subprocess
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -256,6 +256,8 @@ class GuardedWriter(JournalWriter):
         self.closed = False
         self.guard: InterruptGuard | None = None
         self.skip_runs: frozenset[int] = frozenset()
+        #: told every record once it is written (a live front end); never fails the write
+        self.tap: Callable[[str, Mapping[str, Any]], None] | None = None
 
     def _failed(self, exc: OSError, *, raise_it: bool) -> None:
         self.fault = f"{self.path}: journal write failed ({_strerror(exc)})"
@@ -275,6 +277,9 @@ class GuardedWriter(JournalWriter):
             except OSError as exc:
                 self._failed(exc, raise_it=record_type != "end")
                 return
+            if self.tap is not None:
+                with contextlib.suppress(Exception):
+                    self.tap(record_type, fields)
             if record_type == "end":
                 self.ended = True
                 self.end_status = str(fields.get("status", ""))
@@ -398,7 +403,9 @@ def _storage_passport(path: Path, fault: str, t_s: float) -> dict[str, Any]:
 def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: str,
               reports_dir: Path, *, signer: Signer, resume: bool = False,
               progress: ProgressFn | None = None,
-              guard: InterruptGuard | None = None) -> list[UnitOutcome]:
+              guard: InterruptGuard | None = None,
+              tap: Callable[[str], Callable[[str, Mapping[str, Any]], None]] | None = None
+              ) -> list[UnitOutcome]:
     """Acquire every unit of the plate and compute its passport from its journal.
 
     Each unit gets a new attempt, or with ``resume`` continues its interrupted one; a journal
@@ -407,7 +414,8 @@ def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: st
     :class:`StorageError`; during the acquisition it stops the acquisition (stage stopped, the
     other journals ended "error") and the faulted unit's outcome carries ``storage_error``.
     ``guard`` is told when the acquisition is over, and holds interrupts back while a journal
-    record is being written.
+    record is being written. ``tap(unit)``, when given, is the observer each of the unit's
+    journal records is shown to once written (:mod:`harness.station.live`).
     """
     check_reports_dir(reports_dir)
     folder = unit_paths(reports_dir, lot, units[0]).folder
@@ -449,6 +457,8 @@ def run_plate(station: Station, spec: ProductSpec, units: Sequence[str], lot: st
         raise
     for u, w in writers.items():
         w.skip_runs = frozenset(completed[u])
+        if tap is not None:
+            w.tap = tap(u)
     _remove_stale_temp_files(folder, units)
     status, error = "complete", None
     try:

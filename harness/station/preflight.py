@@ -70,6 +70,8 @@ class AcceptRequest:
     sim_plan: str | None
     sim_assembly: str | None = None
     sim_truth: str | None = None
+    #: who runs the plate (``--operator``), written into every passport's traceability
+    operator: str | None = None
 
     @classmethod
     def read(cls, get: Callable[[str], Any]) -> AcceptRequest:
@@ -83,7 +85,7 @@ class AcceptRequest:
             sim_faulty_units=tuple(get("sim_faulty_unit") or ()),
             sim_faults=tuple(get("sim_fault") or ()), sim_time_scale=get("sim_time_scale"),
             sim_plan=get("sim_plan"), sim_assembly=get("sim_assembly"),
-            sim_truth=get("sim_truth"))
+            sim_truth=get("sim_truth"), operator=get("operator"))
 
     def given(self, name: str) -> bool:
         value = getattr(self, {"sim_faulty_unit": "sim_faulty_units",
@@ -181,6 +183,22 @@ def check_names(req: AcceptRequest) -> None:
         seen.add(serial)
     if req.lot is not None:
         check_name("lot", req.lot)
+    if req.operator is not None:
+        check_operator(req.operator)
+
+
+#: The longest operator name or badge (characters).
+OPERATOR_MAX = 64
+
+
+def check_operator(name: str, option: str = "--operator") -> str:
+    """An operator's name or badge as written into the passports: 1 to :data:`OPERATOR_MAX`
+    printable characters, not only blanks; returned with its surrounding blanks removed."""
+    text = name.strip()
+    if not text or len(text) > OPERATOR_MAX or not text.isprintable():
+        raise InputError(f"{option} {name!r}: expected a name or badge of 1 to {OPERATOR_MAX} "
+                         "printable characters")
+    return text
 
 
 def _sim_units(req: AcceptRequest) -> tuple[tuple[str, ...], tuple[int, ...]]:
