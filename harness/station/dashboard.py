@@ -1,8 +1,9 @@
 """The SPC dashboard: one self-contained HTML file (plots inline as SVG, drawn with matplotlib
 as the unit reports are) from a :class:`harness.station.spc.SpcReport` — the capability
 summary table, yield and first-pass yield, an I-MR chart per product, station, axis and
-parameter (spec limits dashed, Western Electric hits in red), and station health (table zero,
-residual RMS, station time, retries per lot, each with its CUSUM alarm). Lots and units link to
+parameter (spec limits dashed, Western Electric hits in red) with the X̄–S chart of its lots
+beside it, and station health (table zero, residual RMS, station time, retries per lot, each
+with its CUSUM alarm). Lots and units link to
 their pages beside the passports (``<reports>/<lot>/index.html``, ``<unit>.html``), relative to
 the dashboard's folder."""
 
@@ -21,10 +22,12 @@ import matplotlib.pyplot as plt
 
 from harness.station.report_labels import BASE_STYLE
 from harness.station.report_plots import _RC, WIDTH_IN, _plain_ticks, _svg
-from harness.station.spc import HealthSeries, ParameterSpc, SpcReport, StationHealth
+from harness.station.spc import PLOT_POINTS, HealthSeries, ParameterSpc, SpcReport, StationHealth
 
 #: A Cpk below this is flagged on the summary (the usual demand on a production process).
 CPK_TARGET = 1.33
+#: Most lot names written under an X̄–S chart's axis (the others' ticks stay unlabelled).
+MAX_LOT_LABELS = 16
 #: Parameter name → label and unit on the page.
 LABELS: dict[str, tuple[str, str]] = {
     "bias_mps2": ("bias", "m/s²"), "scale_error_ppm": ("scale error", "ppm"),
@@ -115,6 +118,78 @@ def imr_figure(p: ParameterSpc) -> str | None:
         return _svg(fig)
 
 
+def xbar_s_marks(p: ParameterSpc) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The subgroups (lot indexes into ``p.subgroup_lots``) the X̄–S chart marks: those where
+    a Western Electric rule fires on the X̄ chart, and those whose s is outside its limits."""
+    xbar = sorted({int(a["index"]) for a in p.alarms if a["chart"] == "Xbar"})
+    s = sorted({int(a["index"]) for a in p.alarms if a["chart"] == "S"})
+    return tuple(xbar), tuple(s)
+
+
+def chart_id(p: ParameterSpc, part: str) -> str:
+    """The SVG id of one part of a parameter's chart (``xbar-means``, ``xbar-hits``, ``s-sds``,
+    ``s-hits``): unique on the page, so a reader (or a test) can find the marked points."""
+    return f"{_anchor(p)}-{part}"
+
+
+def _lot_ticks(ax: Any, x: list[int], lots: tuple[str, ...]) -> None:
+    # every lot's name would be an unreadable smear past a few dozen lots: label evenly spaced
+    # ones, always the first and the last
+    step = max(1, -(-len(x) // MAX_LOT_LABELS))
+    shown = sorted({*range(0, len(x), step), len(x) - 1})
+    ax.set_xticks([x[i] for i in shown], [lots[i] for i in shown], rotation=30, ha="right")
+
+
+def xbar_s_figure(p: ParameterSpc) -> str | None:
+    """X̄ chart (lot means, grand mean, control limits) over the S chart (lot standard
+    deviations, centre, limits) of one parameter, one point per lot in start order, in the
+    parameter's unit; X̄ points where a Western Electric rule fires and s points outside their
+    limits in red. Limits are per lot (lots may differ in size), drawn as steps. None with
+    fewer than 2 lots of 2 or more current attempts."""
+    c = p.xbar_s
+    if c is None or len(c.means) < 2:
+        return None
+    label, unit = _label(p.parameter)
+    start = max(0, len(c.means) - PLOT_POINTS)
+    x = list(range(start, len(c.means)))
+    lots = p.subgroup_lots[start:]
+    xbar_hits, s_hits = (tuple(i for i in marks if i >= start) for marks in xbar_s_marks(p))
+    with plt.rc_context(_RC):
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(WIDTH_IN, 4.6), sharex=True,
+                                          gridspec_kw={"height_ratios": (2, 1)})
+        (means,) = top.plot(x, c.means[start:], ".-", ms=4, lw=0.6, color="C0",
+                            label="lot mean")
+        means.set_gid(chart_id(p, "xbar-means"))
+        if xbar_hits:
+            (hits,) = top.plot(xbar_hits, [c.means[i] for i in xbar_hits], "o", ms=5,
+                               color="C3", label="Western Electric rule")
+            hits.set_gid(chart_id(p, "xbar-hits"))
+        top.axhline(c.grand_mean, color="k", lw=0.8, label="centre")
+        top.step(x, c.xbar_ucl[start:], where="mid", color="C2", lw=0.8,
+                 label="control limits")
+        top.step(x, c.xbar_lcl[start:], where="mid", color="C2", lw=0.8)
+        top.set_ylabel(f"lot mean, {unit}")
+        top.set_title(f"{p.product} · {p.station} · axis {p.axis}: {label} (X̄–S chart)")
+        top.legend(loc="upper right", ncol=4, fontsize=8)
+        top.grid(alpha=0.3)
+        _plain_ticks(top)
+        (sds,) = bottom.plot(x, c.sds[start:], ".-", ms=3, lw=0.6, color="C1")
+        sds.set_gid(chart_id(p, "s-sds"))
+        if s_hits:
+            (beyond,) = bottom.plot(s_hits, [c.sds[i] for i in s_hits], "o", ms=5, color="C3")
+            beyond.set_gid(chart_id(p, "s-hits"))
+        bottom.step(x, c.s_center[start:], where="mid", color="k", lw=0.8)
+        bottom.step(x, c.s_ucl[start:], where="mid", color="C2", lw=0.8)
+        bottom.step(x, c.s_lcl[start:], where="mid", color="C2", lw=0.8)
+        bottom.set_ylabel(f"lot sd, {unit}")
+        bottom.set_xlabel("lot, in start order")
+        bottom.grid(alpha=0.3)
+        _plain_ticks(bottom)
+        _lot_ticks(bottom, x, lots)
+        fig.tight_layout()
+        return _svg(fig)
+
+
 def yield_figure(report: SpcReport) -> str | None:
     """Yield and first-pass yield per product, as bars in %."""
     if not report.yields:
@@ -201,6 +276,21 @@ def _capability_table(report: SpcReport) -> str:
 def _anchor(p: ParameterSpc) -> str:
     raw = f"imr-{p.product}-{p.station}-{p.axis}-{p.parameter}"
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in raw)
+
+
+def _xbar_s_section(p: ParameterSpc, label: str) -> str:
+    svg = xbar_s_figure(p)
+    if svg is None:
+        n = len(p.subgroup_lots)
+        return (f"<p class='noxbar'>No X̄–S chart of {_e(label)}: it needs at least two lots "
+                f"with two or more current attempts each, and {n} "
+                f"{'lot has' if n == 1 else 'lots have'} that.</p>")
+    n = len(p.subgroup_lots)
+    shown = "" if n <= PLOT_POINTS else f" (the last {PLOT_POINTS} of {n} lots)"
+    return _figure(svg, f"X̄–S chart of {label}, one point per lot{shown}: lot means with the "
+                   "grand mean and control limits x̿ ± 3σ̂/√n, lot standard deviations with "
+                   "c4·σ̂ and its limits (σ̂ = mean of s/c4; limits per lot size), Western "
+                   "Electric hits and s outside its limits in red.")
 
 
 def _alarm_list(p: ParameterSpc, report: SpcReport, base: Path | None, most: int = 20) -> str:
@@ -303,6 +393,7 @@ def dashboard_html(report: SpcReport, base: Path | None = None,
         parts.append(_figure(imr_figure(p), f"I-MR chart of {label}{shown}: centre and "
                              "control limits (x̄ ± 2.66·MR̄, MR̄ and 3.267·MR̄), spec limits "
                              "dashed, Western Electric hits in red."))
+        parts.append(_xbar_s_section(p, label))
         parts.append(_alarm_list(p, report, base))
     lots = sorted(report.lot_pages.items())
     if lots:
