@@ -260,3 +260,113 @@ def test_spc_reads_the_database_and_its_cpk_is_the_query_outputs(
         want = min(limit - x.mean(), x.mean() + limit) / (3 * sigma_within)
         assert p["n"] == len(values)
         assert abs(p["cpk"] - want) <= 1e-9 * max(1.0, abs(want)), (p["axis"], p["parameter"])
+
+
+# -- the station file as harness db and harness spc read it ---------------------------------------
+
+def _station_file(folder: Path, *, reports: str = "reports", results: str = "",
+                  name: str = "station.toml") -> Path:
+    """A station file (a Zaber stage on a port that is never opened) beside its spec."""
+    (folder / "spec.toml").write_bytes((ROOT / "tests" / "data" /
+                                        "product_example.toml").read_bytes())
+    path = folder / name
+    path.write_text(
+        'station_id = "line3-table1"\nproduct_spec = "spec.toml"\n'
+        f"reports_dir = {json.dumps(reports)}\n"
+        '[stage]\ndriver = "zaber-ascii"\nurl = "/dev/null"\ndevice = 1\naxis = 1\n'
+        'deg_per_step = 0.000234375\n'
+        '[[slot]]\nbus = 1\n[[slot.axis]]\nname = "X"\naddress = 0x48\n'
+        + (f"[results]\nurl = {json.dumps(results)}\n" if results else ""),
+        encoding="utf-8")
+    return path
+
+
+def test_station_file_supplies_the_reports_folder_and_the_database(
+        reports: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("HARNESS_DB", raising=False)
+    main(["db", "sync", "--reports-dir", str(reports)])
+    want = _query(capsys, "--reports-dir", str(reports))
+    assert len(want) == 6
+    station = _station_file(tmp_path, reports=str(reports))
+    assert _query(capsys, "--station-file", str(station)) == want  # its reports_dir's database
+    # --reports-dir wins over the station's folder
+    (tmp_path / "empty").mkdir()
+    assert _query(capsys, "--station-file", str(station),
+                  "--reports-dir", str(tmp_path / "empty")) == []
+    # the station's [results] url wins over its folder's file; --db and HARNESS_DB over both
+    elsewhere = tmp_path / "line.sqlite"
+    lined = _station_file(tmp_path, reports=str(reports), results=f"sqlite:///{elsewhere}",
+                          name="lined.toml")
+    assert main(["db", "init", "--station", str(lined)]) == 0
+    assert capsys.readouterr().out.startswith(f"sqlite:///{elsewhere}: at revision ")
+    assert _query(capsys, "--station-file", str(lined)) == []
+    assert _query(capsys, "--station-file", str(lined),
+                  "--db", default_url(reports)) == want
+    monkeypatch.setenv("HARNESS_DB", default_url(reports))
+    assert _query(capsys, "--station-file", str(lined)) == want
+    monkeypatch.delenv("HARNESS_DB")
+    # the station-id filter keeps its name on query: the two options work together
+    assert _query(capsys, "--station-file", str(station), "--station", "elsewhere") == []
+    # and harness spc reads the same database through the station file
+    assert main(["spc", "--station-file", str(station), "--json"]) in (0, 1)
+    via_station = json.loads(capsys.readouterr().out)
+    assert main(["spc", "--reports-dir", str(reports), "--json"]) in (0, 1)
+    assert json.loads(capsys.readouterr().out) == via_station
+    assert via_station["n_records"] == 6
+    assert main(["spc", "--station-file", str(lined), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n_records"] == 0
+
+
+def test_station_file_ingest_and_sync_use_its_folder(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str],
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("HARNESS_DB", raising=False)
+    station = _station_file(tmp_path, reports="rep")
+    assert main(["db", "sync", "--station", str(station)]) == 2
+    assert capsys.readouterr().err.strip() == \
+        f"harness db: {station}: reports_dir {tmp_path / 'rep'}: not a folder"
+    (tmp_path / "rep").mkdir()
+    assert main(["db", "sync", "--station", str(station)]) == 0
+    assert "0 uploaded" in capsys.readouterr().out
+    assert (tmp_path / "rep" / "results.sqlite").is_file()
+    assert main(["db", "ingest", "--station", str(station), str(tmp_path / "rep")]) == 2
+    assert "no passport there" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("problem", ["missing", "not toml", "bad results url", "no station_id"])
+def test_a_bad_station_file_is_the_line_harness_accept_gives(
+        problem: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    station = _station_file(tmp_path, results="mysql://db/line"
+                            if problem == "bad results url" else "")
+    if problem == "missing":
+        station = tmp_path / "none.toml"
+    elif problem == "not toml":
+        station.write_text("station_id = \n")
+    elif problem == "no station_id":
+        station.write_text(station.read_text().replace('station_id = "line3-table1"\n', ""))
+    capsys.readouterr()
+    assert main(["accept", "--station", str(station), "--unit", "A1",
+                 "--reports-dir", str(tmp_path)]) == 2
+    (accept_line,) = capsys.readouterr().err.strip().splitlines()
+    reason = accept_line.removeprefix("harness accept: ")
+    assert reason != accept_line and str(station) in reason
+    for argv in (["db", "init", "--station", str(station)],
+                 ["db", "sync", "--station-file", str(station)],
+                 ["db", "query", "--station-file", str(station)],
+                 ["db", "export", "--station-file", str(station)],
+                 ["db", "ingest", "--station", str(station), str(tmp_path)],
+                 ["spc", "--station-file", str(station)]):
+        assert main(argv) == 2, argv
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line == f"harness {argv[0]}: {reason}", argv
+    assert not (tmp_path / "results.sqlite").exists()
+
+
+def test_spc_station_file_is_not_for_records(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    records = tmp_path / "r.json"
+    records.write_text("[]")
+    assert main(["spc", "--records", str(records), "--station-file",
+                 str(_station_file(tmp_path))]) == 2
+    assert "--station-file" in capsys.readouterr().err

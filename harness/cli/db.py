@@ -1,13 +1,17 @@
 """``harness db``: the results database (docs/results.md). ``init`` migrates it to the
 schema's head, ``ingest`` verifies and adds passports, ``sync`` uploads what waits in the lots'
 queues, ``query`` and ``export`` read attempts back. Every sub-command takes ``--db URL``
-(default: ``HARNESS_DB``, else the SQLite file of ``--reports-dir``, itself defaulting as
-``harness accept`` does)."""
+(default: ``HARNESS_DB``, else the station file's ``[results] url``, else the SQLite file of
+``--reports-dir``, itself defaulting as ``harness accept`` does: the station file's
+``reports_dir``, else ``./reports``) and the station file as ``--station-file FILE``
+(``--station FILE`` too where ``--station`` is not the station-id filter of ``query`` and
+``export``)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +35,7 @@ def register(sub: Any) -> None:
                                     "revision; a database at the newest revision is left as "
                                     "it is.")
     _common(i)
+    _station_file(i)
     i.set_defaults(func=run_init)
 
     g = cmds.add_parser("ingest", help="verify passports and add them",
@@ -42,6 +47,7 @@ def register(sub: Any) -> None:
     g.add_argument("paths", nargs="+", type=Path, metavar="PATH",
                    help="a passport, a lot folder or a reports root (their passports)")
     _common(g)
+    _station_file(g)
     _trusted_keys(g)
     g.set_defaults(func=run_ingest)
 
@@ -51,6 +57,7 @@ def register(sub: Any) -> None:
                                     "while the database was away); each uploaded entry is "
                                     "marked done. Exit 1 when any is refused or still waits.")
     _common(s)
+    _station_file(s)
     _trusted_keys(s)
     s.set_defaults(func=run_sync)
 
@@ -59,6 +66,7 @@ def register(sub: Any) -> None:
                                     "time: a table, --csv (one row per attempt and axis) or "
                                     "--json (a list of attempt records, docs/results.md).")
     _common(q)
+    _station_file(q, filtered=True)
     _filters(q)
     out = q.add_mutually_exclusive_group()
     out.add_argument("--csv", action="store_true", help="CSV, one row per attempt and axis")
@@ -70,6 +78,7 @@ def register(sub: Any) -> None:
                                     "(one row per attempt and axis) or json (the attempt "
                                     "records); columns in docs/results.md.")
     _common(e)
+    _station_file(e, filtered=True)
     _filters(e)
     e.add_argument("--format", choices=("csv", "json"), default="csv",
                    help="csv (default) or json")
@@ -81,9 +90,20 @@ def register(sub: Any) -> None:
 def _common(p: Any) -> None:
     p.add_argument("--db", metavar="URL",
                    help="sqlite:///FILE or postgresql+psycopg://USER@HOST/DB (default: "
-                        "HARNESS_DB, else <reports>/results.sqlite)")
+                        "HARNESS_DB, else the station file's [results] url, else "
+                        "<reports>/results.sqlite)")
     p.add_argument("--reports-dir", type=Path, metavar="DIR",
-                   help="reports root (default: ./reports, as harness accept --sim)")
+                   help="reports root (default: the station file's reports_dir, else "
+                        "./reports, as harness accept)")
+
+
+def _station_file(p: Any, *, filtered: bool = False) -> None:
+    """``--station-file FILE`` (and ``--station FILE`` where ``--station`` is free: ``query``
+    and ``export`` filter by station id with it)."""
+    names = ("--station-file",) if filtered else ("--station", "--station-file")
+    p.add_argument(*names, dest="station_file", type=Path, metavar="FILE",
+                   help="station file (TOML, as harness accept --station): its reports_dir "
+                        "and [results] url are the defaults; nothing is opened")
 
 
 def _trusted_keys(p: Any) -> None:
@@ -102,14 +122,46 @@ def _filters(p: Any) -> None:
                                                     "date: to its end)")
 
 
-def _reports(args: argparse.Namespace) -> Path:
-    return args.reports_dir if args.reports_dir is not None else Path.cwd() / "reports"
+@dataclass(frozen=True)
+class Location:
+    """Where the results are: the reports root (``named`` says by what, for messages) and the
+    station file's ``[results] url`` (None: none given)."""
+
+    reports: Path
+    named: str
+    station_url: str | None
 
 
-def engine_for(args: argparse.Namespace, *, migrate: bool = True) -> Any:
+def location(args: argparse.Namespace) -> Location:
+    """The reports root and station database URL of ``--reports-dir`` and ``--station-file``:
+    ``--reports-dir``, else the station file's ``reports_dir``, else ``./reports``. A station
+    file is parsed as ``harness accept --station`` parses it (same one-line errors); no device
+    is opened."""
+    path: Path | None = getattr(args, "station_file", None)
+    url: str | None = None
+    station_reports: Path | None = None
+    if path is not None:
+        from harness.station.config import load_station
+
+        cfg = load_station(path)
+        station_reports = cfg.reports_dir
+        url = cfg.extra.get("results_url")
+    if args.reports_dir is not None:
+        return Location(args.reports_dir, f"--reports-dir {args.reports_dir}", url)
+    if station_reports is not None:
+        return Location(station_reports, f"{path}: reports_dir {station_reports}", url)
+    return Location(Path.cwd() / "reports", f"reports folder {Path.cwd() / 'reports'}", url)
+
+
+def engine_for(args: argparse.Namespace, *, migrate: bool = True,
+               where: Location | None = None) -> Any:
+    """An engine for the database in force (``--db``, ``HARNESS_DB``, the station file's
+    ``[results] url``, ``<reports>/results.sqlite``), migrated to head unless ``migrate`` is
+    false."""
     from harness.station.results.db import init_db, make_engine, resolve_url, shown
 
-    url = resolve_url(args.db, _reports(args))
+    where = location(args) if where is None else where
+    url = resolve_url(args.db, where.reports, where.station_url)
     if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).parent.is_dir():
         raise InputError(f"--db {shown(url)}: folder {Path(url[10:]).parent} does not exist")
     engine = make_engine(url)
@@ -140,6 +192,7 @@ def run_ingest(args: argparse.Namespace) -> int:
     from harness.station.keys import trust_from
     from harness.station.results.ingest import REFUSED, ingest_passport, passport_paths
 
+    where = location(args)  # a bad station file is named before any passport is looked at
     trust = trust_from(args.trusted_keys)
     paths = passport_paths(list(args.paths))
     missing = next((p for p in paths if not p.exists()), None)
@@ -147,7 +200,7 @@ def run_ingest(args: argparse.Namespace) -> int:
         raise InputError(f"{missing}: no such file")
     if not paths:
         raise InputError(f"{args.paths[0]}: no passport there")
-    engine = engine_for(args)
+    engine = engine_for(args, where=where)
     worst = 0
     for path in paths:
         try:
@@ -165,10 +218,11 @@ def run_sync(args: argparse.Namespace) -> int:
     from harness.station.results.ingest import ingest_passport
 
     trust = trust_from(args.trusted_keys)
-    reports = _reports(args)
+    where = location(args)
+    reports = where.reports
     if not reports.is_dir():
-        raise InputError(f"--reports-dir {reports}: not a folder")
-    engine = engine_for(args)
+        raise InputError(f"{where.named}: not a folder")
+    engine = engine_for(args, where=where)
     try:
         result = queue.sync(reports, lambda p: (
             (r := ingest_passport(engine, p, trust)).status, r.line()))

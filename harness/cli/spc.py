@@ -4,9 +4,10 @@ first-pass yield, station health with drift alarms — as JSON or a static HTML 
 numbers are :mod:`harness.station.spc`'s, the page :mod:`harness.station.dashboard`'s).
 
 The records are the results database's attempts (``--db URL``, default ``HARNESS_DB``, else the
-SQLite file of ``--reports-dir``, as every ``harness db`` command), or a JSON list of attempt
+``[results] url`` of ``--station-file``, else the SQLite file of ``--reports-dir`` or of the
+station file's ``reports_dir``, as every ``harness db`` command), or a JSON list of attempt
 objects as ``harness db query --json`` prints them, read from ``--records FILE`` (``-`` for
-standard input)."""
+standard input). ``--station`` is the station-id filter, as in ``harness db query``."""
 
 from __future__ import annotations
 
@@ -39,7 +40,10 @@ def register(sub: Any) -> None:
                           "HARNESS_DB, else <reports>/results.sqlite)")
     p.add_argument("--reports-dir", type=Path, metavar="DIR",
                    help="reports root whose results.sqlite is the default database (default: "
-                        "./reports, as harness accept --sim)")
+                        "the station file's reports_dir, else ./reports, as harness accept)")
+    p.add_argument("--station-file", type=Path, metavar="FILE",
+                   help="station file (TOML, as harness accept --station): its [results] url "
+                        "and reports_dir are the database's defaults; nothing is opened")
     p.add_argument("--product", metavar="P", help="only this product")
     p.add_argument("--station", metavar="S", help="only this station id")
     p.add_argument("--since", metavar="DATE",
@@ -113,6 +117,9 @@ def _summary(report: Any) -> str:
 def run(args: argparse.Namespace) -> int:
     from harness.station.spc import spc_from_records
 
+    if args.records is not None and args.station_file is not None:
+        raise InputError(f"--station-file {args.station_file}: not with --records (the "
+                         "records are read from the file, not from a database)")
     records = load_records(args.records) if args.records is not None else _from_db(args)
     report = spc_from_records(records, product=args.product, station=args.station,
                               since=args.since)
