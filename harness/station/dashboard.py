@@ -304,7 +304,8 @@ def _alarm_list(p: ParameterSpc, report: SpcReport, base: Path | None, most: int
         items.append(f"<li>{_e(a['chart'])} chart, rule {a['rule']} at point {a['index']}: "
                      f"{who} lot {lot}</li>")
     more = len(p.alarms) - len(items)
-    head = f"<p>{len(p.alarms)} alarms{f', the last {len(items)}' if more else ''}:</p>"
+    noun = "alarm" if len(p.alarms) == 1 else "alarms"
+    head = f"<p>{len(p.alarms)} {noun}{f', the last {len(items)}' if more else ''}:</p>"
     return f"{head}<ul>{''.join(items)}</ul>"
 
 
