@@ -14,9 +14,12 @@ import struct
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from benchmarks.bench_spc import simulated_records
 from harness.cli import main
 from harness.station.spc import spc_from_records
+from tests import browser
 from tests.browser import full_page_screenshot, headless_chromium
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -90,8 +93,16 @@ def test_the_dashboard_renders_in_headless_chromium(tmp_path: Path) -> None:
         assert unit_links and unit_links[0] == (reports / "L0003" / f"{OUTLIER}.html").as_uri()
         # the page is static: no script, and nothing went wrong in the console
         assert driver.find_elements(By.TAG_NAME, "script") == []
-        severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
+        log = driver.get_log("browser")  # type: ignore[no-untyped-call]
+        severe = [e for e in log if e.get("level") == "SEVERE"]
         assert severe == [], severe
+        broken = tmp_path / "broken.html"  # and the console check does see a script's error
+        broken.write_text("<!DOCTYPE html><title>x</title><script>no_such_name()</script>")
+        driver.get(broken.as_uri())
+        log = driver.get_log("browser")  # type: ignore[no-untyped-call]
+        assert any(e.get("level") == "SEVERE" and "no_such_name" in e.get("message", "")
+                   for e in log), log
+        driver.get(page.resolve().as_uri())
         height = full_page_screenshot(driver, shot)
         if os.environ.get("HARNESS_UPDATE_SCREENSHOTS") == "1":
             docs = tmp_path / "docs.png"
@@ -102,3 +113,16 @@ def test_the_dashboard_renders_in_headless_chromium(tmp_path: Path) -> None:
     assert width_px == WIDTH_PX and height_px == height > 4000  # every chart, one below another
     assert shot.stat().st_size > 100_000
     assert _distinct_colours(shot) > 100  # charts drawn, not a blank page
+
+
+def test_a_missing_browser_skips_locally_and_fails_in_ci(monkeypatch: pytest.MonkeyPatch) -> None:
+    reason = browser._skip_reason(None, "/usr/bin/chromedriver")
+    assert reason is not None and "chromium" in reason and "chromedriver" not in reason
+    assert browser._skip_reason("/usr/bin/chromium", "/usr/bin/chromedriver") is None
+    monkeypatch.setattr(browser, "BROWSER_SKIP_REASON", reason)
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="no headless browser"):
+        browser.require_browser()
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="no headless browser"):
+        browser.require_browser()
