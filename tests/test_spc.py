@@ -353,8 +353,8 @@ def test_the_dashboard_is_well_formed_with_every_chart_and_relative_links(
     parser.feed(text)
     parser.close()
     assert parser.stack == []
-    # an I-MR chart per parameter, the yield chart, a health chart per station
-    assert parser.svgs == len(report.parameters) + 1 + len(report.health) == 11
+    # an I-MR and an X̄–S chart per parameter, the yield chart, a health chart per station
+    assert parser.svgs == 2 * len(report.parameters) + 1 + len(report.health) == 20
     lots = {r["lot"] for r in records}
     for lot in lots:
         assert f"../reports/{lot}/index.html" in parser.hrefs

@@ -39,8 +39,8 @@ def register(sub: Any) -> None:
     p.add_argument("--reports-dir", metavar="DIR", help="output root (as harness accept)")
     p.add_argument("--runs", type=int, help="runs per unit (as harness accept)")
     p.add_argument("--db", metavar="URL", help="results database (as harness accept)")
-    p.add_argument("--slots", type=int, metavar="N",
-                   help="with --sim: the plate's slots (default 2)")
+    p.add_argument("--sim-units", type=int, metavar="N",
+                   help="the simulated plate's slots (default 2)")
     p.add_argument("--sim-seed", type=int, metavar="S", help="simulation seed (default 0)")
     p.add_argument("--sim-stage", metavar="NAME",
                    help="zaber-ascii (default), smc100, cia402 or manual")
@@ -88,15 +88,13 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         value = getattr(args, name)
         if value is not None:
             common += [flag, str(value)]
-    if args.slots is not None and not args.sim:
-        raise InputError("--slots: only with --sim (a station file has its slots)")
-    if args.sim and args.slots is not None and not 1 <= args.slots <= 32:
-        raise InputError(f"--slots {args.slots}: expected 1..32")
+    if args.sim_units is not None and not args.sim:
+        raise InputError("--sim-units: only with --sim (a station file has its slots)")
     from harness.cli import build_parser
 
     probe = ["accept", *common]
     if args.sim:
-        probe += ["--sim-units", str(args.slots or 2)]
+        probe += ["--sim-units", str(args.sim_units or 2)]
     if args.reports_dir is not None:
         probe += ["--reports-dir", args.reports_dir]
     ns = build_parser().parse_args(probe)

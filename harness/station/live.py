@@ -7,7 +7,7 @@ R,W``). Each message is one line of UTF-8 JSON with a ``type``. From the accepta
 
 - ``lot``: ``lot``, ``units`` (plate order), ``product``, ``spec_sha256``, ``operator``,
   ``runs`` (total, held-out runs included), ``resume``;
-- ``journal``: ``unit``, ``kind`` and the journal record's fields, as they are written and
+- ``journal``: ``unit``, ``record`` (the record's type) and its fields, as they are written and
   fsynced (``run_start``, ``position`` with each channel's ``mean``/``std``/``n``/``saturated``
   but not its codes, ``run_end``, ``event``, ``end``);
 - ``progress``: ``run``, ``runs``, ``position``, ``positions``, ``angle_deg``, ``mounting``,
@@ -144,7 +144,8 @@ class Link:
         """The journal observer of ``unit``'s writer."""
         def observe(kind: str, fields: Mapping[str, Any]) -> None:
             if kind in STREAMED:
-                self.send("journal", unit=unit, kind=kind, **compact_record(kind, fields))
+                self.send("journal", **{**compact_record(kind, fields), "unit": unit,
+                                        "record": kind})
         return observe
 
     def close(self) -> None:

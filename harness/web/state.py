@@ -160,7 +160,7 @@ class StationView:
         unit = self._unit(str(msg.get("unit")))
         if unit is None:
             return
-        rec = msg.get("kind")
+        rec = msg.get("record")
         if rec == "run_start":
             for axis in self.axes.get(unit.serial, {}):
                 unit.runs.setdefault(axis, []).append(
