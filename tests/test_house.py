@@ -48,6 +48,10 @@ RULES = (
     # benchmarks, tests and examples are not part of the installed distribution
     Rule("harness.cli", ("harness", "drivers"),
          "harness.cli may import harness and drivers, never fixtures or suites"),
+    Rule("harness.web", ("=harness", "harness.core", "harness.station", "harness.web",
+                         "drivers.base", "drivers.errors"),
+         "harness.web may import harness.core and harness.station, and drivers only through "
+         "drivers.base and drivers.errors, never harness.cli"),
     Rule("drivers", ("drivers", "harness.core"),
          "drivers may import harness.core only"),
     Rule("fixtures", ("fixtures", "harness", "drivers"),

@@ -7,6 +7,7 @@ import argparse
 import ipaddress
 import secrets
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -109,8 +110,12 @@ def setup_from_args(args: argparse.Namespace) -> Any:
             "stage": checked.sim_stage if station is None else str(station.stage.get("driver", "")),
             "product": checked.spec.product, "spec_sha256": checked.spec.sha256,
             "runs": checked.runs}
+    def check_argv(argv: Sequence[str]) -> None:
+        lot = build_parser().parse_args(list(argv))
+        check_acceptance(AcceptRequest.read(lambda name: getattr(lot, name)))
+
     return StationSetup(tuple(common), reports, slots, bool(args.sim),
-                        tuple(args.sim_faulty_unit), info)
+                        tuple(args.sim_faulty_unit), info, check_argv)
 
 
 def run_serve(args: argparse.Namespace) -> int:

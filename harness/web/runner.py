@@ -12,7 +12,6 @@ after that ends as an operator abort (journals "aborted", passports INCOMPLETE),
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import datetime as dt
 import json
@@ -29,7 +28,7 @@ from typing import IO, Any
 
 from harness.core.errors import HarnessError, InputError
 from harness.station.config import check_name
-from harness.station.preflight import AcceptRequest, check_acceptance, check_operator
+from harness.station.preflight import check_operator
 from harness.web.lots import recent_lots, resumable_lots
 from harness.web.state import StationView
 
@@ -53,47 +52,24 @@ class StationSetup:
     #: with --sim: the serials that get errors outside the limits when they are on the plate
     sim_faulty: tuple[str, ...] = ()
     station_info: dict[str, Any] = field(default_factory=dict)
+    #: checks a lot's ``harness accept`` arguments as the command would (InputError, one
+    #: line), before anything starts; None: the acceptance process checks them itself
+    check_argv: Callable[[Sequence[str]], None] | None = None
 
 
-def _namespace(setup: StationSetup, serials: Sequence[str], lot: str | None, resume: bool,
-               operator: str | None) -> argparse.Namespace:
-    """The options of ``harness accept`` for this lot, as its parser would give them."""
-    from harness.cli import build_parser
-
+def lot_argv(setup: StationSetup, serials: Sequence[str], lot: str, resume: bool,
+             operator: str) -> list[str]:
+    """The ``harness accept`` arguments of one lot."""
     argv = ["accept", *setup.accept_args, "--reports-dir", str(setup.reports_dir)]
     for s in serials:
         argv += ["--unit", s]
     for s in setup.sim_faulty:
         if s in serials:
             argv += ["--sim-faulty-unit", s]
-    if lot is not None:
-        argv += ["--lot", lot]
+    argv += ["--lot", lot, "--operator", operator]
     if resume:
         argv.append("--resume")
-    if operator is not None:
-        argv += ["--operator", operator]
-    return build_parser().parse_args(argv)
-
-
-def accept_argv(ns: argparse.Namespace) -> list[str]:
-    """The command line of the acceptance process for the parsed options ``ns``."""
-    out = ["accept", "--sim"] if ns.sim else ["accept", "--station", ns.station]
-    for flag in ("runs", "reports_dir", "lot", "operator_script", "operator", "sim_seed",
-                 "sim_stage", "sim_time_scale", "sim_plan", "sim_assembly", "db"):
-        value = getattr(ns, flag, None)
-        if value is not None:
-            out += [f"--{flag.replace('_', '-')}", str(value)]
-    for u in ns.unit:
-        out += ["--unit", u]
-    for u in ns.sim_faulty_unit:
-        out += ["--sim-faulty-unit", u]
-    for f in ns.sim_fault:
-        out += ["--sim-fault", f]
-    if ns.resume:
-        out.append("--resume")
-    if ns.no_html:
-        out.append("--no-html")
-    return out
+    return argv
 
 
 class LotRunner:
@@ -164,9 +140,10 @@ class LotRunner:
                 raise InputError("operator: sign in first")
             plate = list(serials) if resume_lot is not None else self.check_serials(serials)
             lot = resume_lot or self._new_lot_name()
-            ns = _namespace(self.setup, plate, lot, resume_lot is not None, operator)
-            check_acceptance(AcceptRequest.read(lambda name: getattr(ns, name)))
-            self._spawn(ns, lot, plate, resume=resume_lot is not None)
+            argv = lot_argv(self.setup, plate, lot, resume_lot is not None, operator)
+            if self.setup.check_argv is not None:
+                self.setup.check_argv(argv)
+            self._spawn(argv, lot, plate, resume=resume_lot is not None)
         self._on_change()
         return lot
 
@@ -243,15 +220,14 @@ class LotRunner:
         except (OSError, ValueError):
             raise Busy("the acceptance process is gone") from None
 
-    def _spawn(self, ns: argparse.Namespace, lot: str, plate: list[str], *, resume: bool
-               ) -> None:
+    def _spawn(self, accept: list[str], lot: str, plate: list[str], *, resume: bool) -> None:
         logs = self.setup.reports_dir / LOG_DIR
         logs.mkdir(exist_ok=True)
         log = open(logs / f"{lot}.log", "ab")  # noqa: SIM115 - the process owns it
         offset = log.tell()  # a resumed lot's log goes on after the earlier run's
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
-        argv = [self._python, "-m", "harness.cli", *accept_argv(ns),
+        argv = [self._python, "-m", "harness.cli", *accept,
                 "--link-fds", f"{to_child_r},{from_child_w}"]
         try:
             proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
