@@ -26,6 +26,7 @@
     promptSentN: null,     // n answered successfully: never sent again
     promptBusy: false,     // buttons disabled until the next state arrives
     offline: false,
+    resync: false,         // after an outage the next state is taken whatever its version
     plot: {lastAt: 0, timer: null, inFlight: false, pending: false, version: -1,
            data: null, error: null, serial: null},
     keys: {},              // last rendered inputs of keyed lists, to skip needless rebuilds
@@ -224,6 +225,8 @@
   }
 
   function setOffline(offline) {
+    // a station that was away may have restarted and counts its versions from 1 again
+    if (offline) app.resync = true;
     app.offline = offline;
     show($("offline"), offline);
   }
@@ -260,7 +263,8 @@
   /** Takes a state from any source; renders it only if it is newer than the one shown. */
   function accept(state) {
     if (!state || typeof state.version !== "number") return;
-    if (app.state && state.version <= app.state.version) return;
+    if (app.state && state.version <= app.state.version && !app.resync) return;
+    app.resync = false;
     app.state = state;
     app.promptBusy = false;
     render();
@@ -292,7 +296,11 @@
       setOffline(false);
       accept(state);
     });
-    // EventSource reconnects by itself; the poll notices when the station is away.
+    // EventSource reconnects by itself after a network error, but not after an HTTP error
+    // answer (a restarting server): then open a new one a little later
+    source.addEventListener("error", () => {
+      if (source.readyState === EventSource.CLOSED) setTimeout(connectEvents, STATE_RETRY_MS);
+    });
   }
 
   async function loadTexts() {
