@@ -50,25 +50,15 @@ def register(sub: Any) -> None:
                         "harness.station.live)")
     p.add_argument("--sim-units", type=int, metavar="N",
                    help="simulated units (default: one per --unit, else 2)")
-    p.add_argument("--sim-seed", type=int, metavar="S", help="simulation seed (default 0)")
-    p.add_argument("--sim-stage", metavar="NAME",
-                   help="zaber-ascii (default), smc100, cia402 or manual")
     p.add_argument("--sim-faulty-unit", action="append", default=[], metavar="SERIAL",
                    help="that simulated unit (one of the plate's) gets errors outside the "
                         "limits")
     p.add_argument("--sim-fault", action="append", default=[], metavar="NAME[@RUN:POSITION]",
                    help="inject a simulator fault at that run and position (1-based, within "
                         "the plan)")
-    p.add_argument("--sim-time-scale", type=float, metavar="X",
-                   help="X station seconds per wall-clock second (default: as fast as possible)")
-    p.add_argument("--sim-assembly", metavar="NAME|FILE",
-                   help="simulated units of a 3-D assembly: orthogonal-4, paper-optimum or a "
-                        "TOML file with an [assembly] table (default: the two-axis unit)")
     p.add_argument("--sim-truth", metavar="FILE",
                    help="write the simulated units' true parameters there as JSON")
-    p.add_argument("--sim-plan", metavar="FILE",
-                   help="plan file for the simulated station (written by harness plan "
-                        "--write-plan; default: the paper's plan)")
+    add_sim_station_options(p)
     p.add_argument("--db", metavar="URL",
                    help="results database for the sealed passports (default: HARNESS_DB, "
                         "the station file's [results] url, else <reports>/results.sqlite); "
@@ -121,6 +111,22 @@ def register(sub: Any) -> None:
     h.add_argument("-o", "--output", type=Path, required=True, help="HTML file to write")
     _trusted_keys(h, "public keys to verify with")
     h.set_defaults(func=run_report)
+
+
+def add_sim_station_options(p: Any) -> None:
+    """The simulated station's options that every lot on it shares (harness accept and
+    harness serve)."""
+    p.add_argument("--sim-seed", type=int, metavar="S", help="simulation seed (default 0)")
+    p.add_argument("--sim-stage", metavar="NAME",
+                   help="zaber-ascii (default), smc100, cia402 or manual")
+    p.add_argument("--sim-time-scale", type=float, metavar="X",
+                   help="X station seconds per wall-clock second (default: as fast as possible)")
+    p.add_argument("--sim-assembly", metavar="NAME|FILE",
+                   help="simulated units of a 3-D assembly: orthogonal-4, paper-optimum or a "
+                        "TOML file with an [assembly] table (default: the two-axis unit)")
+    p.add_argument("--sim-plan", metavar="FILE",
+                   help="plan file for the simulated station (written by harness plan "
+                        "--write-plan; default: the paper's plan)")
 
 
 def _trusted_keys(parser: Any, what: str) -> None:

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from harness.cli.accept import add_sim_station_options
 from harness.core.errors import InputError
 
 #: ``harness accept`` options ``harness serve`` passes on to every lot (sim options and runs).
@@ -42,16 +43,10 @@ def register(sub: Any) -> None:
     p.add_argument("--db", metavar="URL", help="results database (as harness accept)")
     p.add_argument("--sim-units", type=int, metavar="N",
                    help="the simulated plate's slots (default 2)")
-    p.add_argument("--sim-seed", type=int, metavar="S", help="simulation seed (default 0)")
-    p.add_argument("--sim-stage", metavar="NAME",
-                   help="zaber-ascii (default), smc100, cia402 or manual")
     p.add_argument("--sim-faulty-unit", action="append", default=[], metavar="SERIAL",
                    help="a unit of that serial, whenever it is on the plate, gets errors "
                         "outside the limits")
-    p.add_argument("--sim-time-scale", type=float, metavar="X",
-                   help="X station seconds per wall-clock second (default: as fast as possible)")
-    p.add_argument("--sim-plan", metavar="FILE", help="plan file for the simulated station")
-    p.add_argument("--sim-assembly", metavar="NAME|FILE", help="simulated 3-D assembly")
+    add_sim_station_options(p)
     p.set_defaults(func=run_serve)
 
 
