@@ -4,6 +4,7 @@ the safety rules of the API, and whole lots through ``harness serve`` — passpo
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -13,6 +14,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 with warnings.catch_warnings():  # starlette's TestClient would rather have httpx's successor
@@ -237,6 +239,10 @@ def test_a_lot_at_the_station_seals_the_passports_harness_accept_seals(tmp_path:
         page = c.get(state["units"][0]["page"])
         assert page.status_code == 200 and "U1" in page.text
         lot = state["lot"]["name"]
+        # the results database has the lot (the acceptance uploaded its passports)
+        recent = state["recent_lots"][0]
+        assert (recent["lot"], recent["source"], recent["pass"], recent["fail"]) == (
+            lot, "database", 1, 1)
     cli_reports = tmp_path / "cli"
     cli_reports.mkdir()
     assert _accept(tmp_path, plan, "CLI", "--reports-dir", str(cli_reports)) == 1
@@ -273,3 +279,60 @@ def test_a_server_killed_mid_lot_leaves_journals_that_resume_completes(tmp_path:
     assert _accept(tmp_path, plan, lot, "--reports-dir", str(reports), "--resume") == 1
     after = ws.passports(folder, ["U1", "U2"])
     assert (after["U1"]["verdict"], after["U2"]["verdict"]) == ("PASS", "FAIL")
+
+
+def _stream_states(srv: ws.Served, got: list[dict[str, Any]], stop: threading.Event) -> None:
+    with httpx.Client(base_url=srv.url, timeout=30.0) as c, \
+            c.stream("GET", "/api/events") as r:
+        for line in r.iter_lines():
+            if line.startswith("data: "):
+                got.append(json.loads(line.removeprefix("data: ")))
+            if stop.is_set():
+                return
+
+
+def test_a_motorised_lot_streams_its_faults_counts_down_and_aborts_to_a_resume(
+        tmp_path: Path) -> None:
+    plan = ws.write_plan(tmp_path)
+    reports = tmp_path / "r"
+    reports.mkdir()
+    with ws.serving(reports, plan, "--sim-time-scale", "40", "--sim-fault", "adc-nack@1:3",
+                    stage="zaber-ascii") as srv, srv.client() as c:
+        streams: list[list[dict[str, Any]]] = [[], []]
+        stop = threading.Event()
+        readers = [threading.Thread(target=_stream_states, args=(srv, got, stop), daemon=True)
+                   for got in streams]
+        for t in readers:
+            t.start()
+        c.post("/api/sign-in", json={"operator": "B. Petrov"})
+        assert c.post("/api/start", json={"serials": ["M1", "M2"]}).status_code == 202
+        seen: list[float] = []
+        state = ws.wait_for(c, lambda s: s["progress"] is not None
+                            and s["progress"]["position"] >= 6 and s["progress"]["run"] == 1)
+        for _ in range(10):  # the time to go, as the page shows it, never goes up
+            state = c.get("/api/state").json()
+            if state["progress"]["remaining_s"] is not None:
+                seen.append(state["progress"]["remaining_s"])
+            time.sleep(0.05)
+        assert seen and all(b <= a for a, b in itertools.pairwise(seen))
+        assert any(e["kind"] == "retry" for e in state["events"]), state["events"]
+        assert c.post("/api/abort", json={}).status_code == 202
+        state = ws.wait_for(c, lambda s: s["lot"]["state"] == "done")
+        assert state["lot"]["exit_code"] == 2
+        assert {u["state"] for u in state["units"]} == {"INCOMPLETE"}
+        lot = state["lot"]["name"]
+        assert state["resumable"] == [{"lot": lot, "units": ["M1", "M2"]}]
+        time.sleep(0.5)
+        stop.set()
+        # two browsers, one state: both streams saw the same last version
+        assert streams[0] and streams[1]
+        assert streams[0][-1]["version"] == streams[1][-1]["version"] == \
+            c.get("/api/state").json()["version"]
+        assert c.post("/api/resume", json={"lot": lot}).status_code == 202
+        state = ws.wait_for(c, lambda s: s["lot"]["state"] == "done" and s["lot"]["resume"])
+        assert [(u["serial"], u["state"]) for u in state["units"]] == [("M1", "PASS"),
+                                                                       ("M2", "PASS")]
+        assert state["resumable"] == []
+    docs = ws.passports(reports / lot, ["M1", "M2"])
+    assert {d["verdict"] for d in docs.values()} == {"PASS"}
+    assert {d["station"]["operator"] for d in docs.values()} == {"B. Petrov"}

@@ -66,18 +66,20 @@ class Served:
                             timeout=10.0)
 
 
-def serve_argv(reports: Path, plan: Path, port: int, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "harness.cli", "serve", "--sim", "--sim-stage", "manual",
+def serve_argv(reports: Path, plan: Path, port: int, *extra: str, stage: str = "manual"
+               ) -> list[str]:
+    return [sys.executable, "-m", "harness.cli", "serve", "--sim", "--sim-stage", stage,
             "--sim-plan", str(plan), "--runs", str(RUNS), "--reports-dir", str(reports),
             "--port", str(port), "--sim-seed", "7", *extra]
 
 
 @contextlib.contextmanager
-def serving(reports: Path, plan: Path, *extra: str, host: str = "127.0.0.1"
-            ) -> Iterator[Served]:
-    """``harness serve --sim`` (manual stage) in a process of its own until the block ends."""
+def serving(reports: Path, plan: Path, *extra: str, host: str = "127.0.0.1",
+            stage: str = "manual") -> Iterator[Served]:
+    """``harness serve --sim`` (manual stage unless ``stage``) in a process of its own until
+    the block ends."""
     port = free_port()
-    argv = serve_argv(reports, plan, port, *extra)
+    argv = serve_argv(reports, plan, port, *extra, stage=stage)
     if host != "127.0.0.1":
         argv += ["--host", host]
     log = open(reports / "serve.out", "ab")  # noqa: SIM115 - closed below

@@ -46,6 +46,8 @@ def register(sub: Any) -> None:
     p.add_argument("--sim-faulty-unit", action="append", default=[], metavar="SERIAL",
                    help="a unit of that serial, whenever it is on the plate, gets errors "
                         "outside the limits")
+    p.add_argument("--sim-fault", action="append", default=[], metavar="NAME[@RUN:POSITION]",
+                   help="inject that simulator fault into every lot at that run and position")
     add_sim_station_options(p)
     p.set_defaults(func=run_serve)
 
@@ -84,6 +86,8 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         value = getattr(args, name)
         if value is not None:
             common += [flag, str(value)]
+    for fault in args.sim_fault:
+        common += ["--sim-fault", fault]
     if args.sim_units is not None and not args.sim:
         raise InputError("--sim-units: only with --sim (a station file has its slots)")
     from harness.cli import build_parser
@@ -109,8 +113,13 @@ def setup_from_args(args: argparse.Namespace) -> Any:
         lot = build_parser().parse_args(list(argv))
         check_acceptance(AcceptRequest.read(lambda name: getattr(lot, name)))
 
+    from harness.station.results.db import resolve_url
+
+    results_url = resolve_url(args.db, reports,
+                              None if station is None else station.extra.get("results_url"))
     return StationSetup(tuple(common), reports, slots, bool(args.sim),
-                        tuple(args.sim_faulty_unit), info, check_argv)
+                        tuple(args.sim_faulty_unit), info, check_argv,
+                        "sim" if station is None else station.station_id, results_url)
 
 
 def run_serve(args: argparse.Namespace) -> int:

@@ -1,6 +1,8 @@
 """The lots of a reports folder as the operator station lists them: the interrupted ones it can
-resume and the recent ones with their verdicts, read from each lot's signed manifest and its
-files (the same reading ``harness accept --resume`` makes), or from the results database."""
+resume, read from each lot's signed manifest and its files (the same reading ``harness accept
+--resume`` makes), and the recent ones with their units' current verdicts, from the results
+database when there is one (every station of a line that shares it), else from the
+manifests."""
 
 from __future__ import annotations
 
@@ -75,4 +77,47 @@ def recent_lots(reports: Path, most: int = RECENT) -> list[dict[str, Any]]:
                     "incomplete": counts["INCOMPLETE"],
                     "page": f"/reports/{folder.name}/index.html"
                     if (folder / "index.html").exists() else None})
+    return out
+
+
+def recent_lots_db(url: str, station_id: str, most: int = RECENT) -> list[dict[str, Any]] | None:
+    """The station's latest lots in the results database at ``url`` with the count of their
+    units' current verdicts (each unit's highest attempt, its latest passport), newest first;
+    None when there is no database to read (an SQLite file not made yet, a server away)."""
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).is_file():
+        return None
+    from sqlalchemy import func, select
+
+    from harness.station.results.db import make_engine
+    from harness.station.results.models import Attempt
+
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            started = func.max(Attempt.started_utc_ms)
+            lots = conn.execute(select(Attempt.lot, started)
+                                .where(Attempt.station_id == station_id)
+                                .group_by(Attempt.lot).order_by(started.desc())
+                                .limit(most)).all()
+            rows = conn.execute(select(Attempt.lot, Attempt.unit, Attempt.attempt,
+                                       Attempt.resumed, Attempt.verdict)
+                                .where(Attempt.station_id == station_id,
+                                       Attempt.lot.in_([lot for lot, _ in lots]))).all()
+    except Exception:  # any database failure: the manifests still say it
+        return None
+    finally:
+        engine.dispose()
+    current: dict[tuple[str, str], tuple[int, int, str]] = {}
+    for lot, unit, attempt, resumed, verdict in rows:
+        key = (int(attempt), int(resumed))
+        if (lot, unit) not in current or key >= current[(lot, unit)][:2]:
+            current[(lot, unit)] = (*key, str(verdict))
+    out = []
+    for lot, ms in lots:
+        counts = Counter(v for (lt, _), (_, _, v) in current.items() if lt == lot)
+        out.append({"lot": lot, "started_utc": None if ms is None else dt.datetime.fromtimestamp(
+                        ms / 1000, dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                    "units": sum(counts.values()), "pass": counts["PASS"],
+                    "fail": counts["FAIL"], "error": counts["ERROR"],
+                    "incomplete": counts["INCOMPLETE"], "page": None, "source": "database"})
     return out

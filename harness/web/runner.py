@@ -29,7 +29,7 @@ from typing import IO, Any
 from harness.core.errors import HarnessError, InputError
 from harness.station.config import check_name
 from harness.station.preflight import check_operator
-from harness.web.lots import recent_lots, resumable_lots
+from harness.web.lots import recent_lots, recent_lots_db, resumable_lots
 from harness.web.state import StationView
 
 #: Folder of the acceptance processes' output, under the reports root.
@@ -55,6 +55,10 @@ class StationSetup:
     #: checks a lot's ``harness accept`` arguments as the command would (InputError, one
     #: line), before anything starts; None: the acceptance process checks them itself
     check_argv: Callable[[Sequence[str]], None] | None = None
+    #: the station id its passports carry and the results database its lots go to (None:
+    #: the recent lots come from the lots' manifests)
+    station_id: str = ""
+    results_url: str | None = None
 
 
 def lot_argv(setup: StationSetup, serials: Sequence[str], lot: str, resume: bool,
@@ -188,8 +192,15 @@ class LotRunner:
             self.view.changed()
 
     def _set_lots(self) -> None:
-        self.view.resumable = resumable_lots(self.setup.reports_dir)
-        self.view.recent_lots = recent_lots(self.setup.reports_dir)
+        reports = self.setup.reports_dir
+        self.view.resumable = resumable_lots(reports)
+        from_db = None if self.setup.results_url is None else recent_lots_db(
+            self.setup.results_url, self.setup.station_id)
+        if from_db is not None:  # the lot pages are this station's own files
+            for entry in from_db:
+                if (reports / entry["lot"] / "index.html").exists():
+                    entry["page"] = f"/reports/{entry['lot']}/index.html"
+        self.view.recent_lots = from_db if from_db else recent_lots(reports)
 
     def wait(self, timeout_s: float | None = None) -> int | None:
         """Wait for the running lot's process (tests, shutdown); its exit code or None."""
