@@ -178,6 +178,24 @@ def test_off_loopback_every_request_needs_the_station_token(tmp_path: Path) -> N
                       headers={"X-Station-Token": token}).status_code == 200
 
 
+def test_harness_serve_off_loopback_refuses_a_post_without_its_token(tmp_path: Path) -> None:
+    token = "line3-station-token-2f9a"
+    token_file = tmp_path / "token.txt"
+    token_file.write_text(token + "\n", encoding="utf-8")
+    plan = ws.write_plan(tmp_path)
+    with ws.serving(tmp_path, plan, "--token-file", str(token_file), host="0.0.0.0") as srv, \
+            srv.client() as c:
+        assert c.post("/api/sign-in", json={"operator": "x"}).status_code == 401
+        assert c.get("/api/state").status_code == 401
+        ok = c.post("/api/sign-in", json={"operator": "x"}, headers={"X-Station-Token": token})
+        assert ok.status_code == 200
+        cross = c.post("/api/sign-out", json={}, headers={
+            "X-Station-Token": token, "Origin": "http://evil.example",
+            "Sec-Fetch-Site": "cross-site"})
+        assert cross.status_code == 403
+    assert f"?token={token}" in (tmp_path / "serve.out").read_text(encoding="utf-8")
+
+
 def test_the_reports_route_serves_pages_and_passports_never_journals_or_keys(
         tmp_path: Path) -> None:
     lot = tmp_path / "LOT1"

@@ -186,3 +186,28 @@ def test_an_operator_runs_a_lot_in_the_browser(tmp_path: Path) -> None:
     cli_passports = ws.passports(cli_reports / "CLI", serials)
     for s in serials:
         assert ws.numbers(srv_passports[s]) == ws.numbers(cli_passports[s])
+
+
+def test_the_lots_abort_button_stops_a_motorised_lot(tmp_path: Path) -> None:
+    browser.require_browser()
+    plan = ws.write_plan(tmp_path)
+    with ws.serving(tmp_path, plan, "--sim-time-scale", "20", stage="zaber-ascii") as srv, \
+            browser.headless_chromium(tmp_path) as driver:
+        driver.get(srv.url + "/")
+        _until("the sign-in field", lambda: _visible(driver, "operator-name"))
+        _by(driver, "operator-name").send_keys("C. Sidorov\n")  # a badge scanner's Enter
+        _until("the plate", lambda: _visible(driver, "slot-serial-1"))
+        _by(driver, "slot-serial-1").send_keys("M1\n")  # Enter moves on, never starts
+        assert driver.switch_to.active_element.get_attribute("data-testid") == "slot-serial-2"
+        _by(driver, "slot-serial-2").send_keys("M2\n")
+        assert _visible(driver, "start-lot") is not None  # still the plate
+        _by(driver, "start-lot").click()
+        _until("the table moving", lambda: float(
+            _by(driver, "progress").get_attribute("data-fraction") or 0) > 0.05)
+        _by(driver, "abort-lot").click()
+        _until("the confirmation", lambda: _visible(driver, "abort-confirm")).click()
+        _until("INCOMPLETE tiles", lambda: _tiles(driver, ["M1", "M2"])
+               == {"M1": "INCOMPLETE", "M2": "INCOMPLETE"})
+        _until("resume offered", lambda: _visible(driver, "new-lot")).click()
+        assert _until("resume", lambda: _visible(driver, "resume-lot")).get_attribute(
+            "data-lot").startswith("SIM-")

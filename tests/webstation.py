@@ -84,7 +84,7 @@ def serving(reports: Path, plan: Path, *extra: str, host: str = "127.0.0.1",
         argv += ["--host", host]
     log = open(reports / "serve.out", "ab")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(argv, stdout=log, stderr=log, env={**os.environ})
-    url = f"http://{host}:{port}"
+    url = f"http://{'127.0.0.1' if host == '0.0.0.0' else host}:{port}"
     try:
         deadline = time.monotonic() + 30
         while True:

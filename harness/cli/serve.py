@@ -95,6 +95,13 @@ def setup_from_args(args: argparse.Namespace) -> Any:
     probe = ["accept", *common]
     if args.sim:
         probe += ["--sim-units", str(args.sim_units or 2)]
+    else:  # the slots' serials are scanned per lot: stand-ins for the check
+        from harness.station.config import load_station
+
+        station_cfg = load_station(Path(args.station))
+        if not any(slot.unit for slot in station_cfg.slots):
+            for slot in station_cfg.slots:
+                probe += ["--unit", f"SLOT-{slot.index}"]
     if args.reports_dir is not None:
         probe += ["--reports-dir", args.reports_dir]
     ns = build_parser().parse_args(probe)
