@@ -4,8 +4,10 @@ per attempt and axis, for MES import)."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as dt
+import gc
 import io
 import json
 from collections.abc import Iterator
@@ -73,38 +75,129 @@ def _select(filters: Filters) -> Any:
     return q
 
 
-def query_attempts(engine: Any, filters: Filters = Filters()) -> list[dict[str, Any]]:
-    """The attempt records that match, ordered by start time, unit and attempt."""
+#: ``direction`` is stored as three columns: x in its place among the axis numbers, y and z
+#: after them
+_AXIS_COLUMNS = tuple("direction_x" if n == "direction" else n for n in AXIS_NUMBERS)
+_CHECK_FIELDS = ("axis", "name", "value", "limit", "verdict")
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector held off for the block, then restored as it was. Building
+    10⁵ records makes some 3·10⁵ long-lived containers, and on the way the collector would
+    make a dozen full passes, each over every object of the process — a second or more of
+    the build — that find nothing: the records hold no reference cycles (reference counting
+    frees everything else as usual, and a cycle made meanwhile waits for the next pass)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+#: rows fetched at a time: far cheaper than one by one, and only a chunk's row objects are
+#: held at once beside the records they become
+_CHUNK_ROWS = 10_000
+
+
+def _rows(conn: Any, query: Any) -> Iterator[Any]:
+    """The query's rows, fetched :data:`_CHUNK_ROWS` at a time."""
+    for chunk in conn.execute(query).partitions(_CHUNK_ROWS):
+        yield from chunk
+
+
+def _filtered(filters: Filters) -> bool:
+    return filters != Filters()
+
+
+def _attempt_records(conn: Any, filters: Filters) -> dict[int, dict[str, Any]]:
+    """The matching attempts' records by row id (axes and checks still empty), in the query's
+    order."""
     from sqlalchemy import select
 
-    from harness.station.results.models import Attempt, AttemptAxis, AttemptCheck
+    from harness.station.results.models import Attempt
 
-    ids = _select(filters).subquery()
-    with engine.connect() as conn:
-        # the stored passport stays in the database: a query reads the record's numbers
-        columns = [c for c in Attempt.__table__.c if c.name != "passport_json"]
-        rows = conn.execute(select(*columns).where(Attempt.id.in_(select(ids.c.id)))
-                            .order_by(Attempt.started_utc_ms, Attempt.unit,
-                                      Attempt.attempt, Attempt.resumed, Attempt.id)).mappings()
-        records: dict[int, dict[str, Any]] = {}
-        for r in rows:
-            rec = {k: r[k] for k in ATTEMPT_FIELDS}
-            rec["simulated"] = bool(rec["simulated"])
-            rec["limits"] = json.loads(r["limits_json"])
-            rec["axes"], rec["checks"] = {}, []
-            records[r["id"]] = rec
-        for a in conn.execute(select(AttemptAxis.__table__)
-                              .where(AttemptAxis.attempt_id.in_(select(ids.c.id)))
-                              .order_by(AttemptAxis.attempt_id, AttemptAxis.id)).mappings():
-            d = [a["direction_x"], a["direction_y"], a["direction_z"]]
-            records[a["attempt_id"]]["axes"][a["axis"]] = {
-                n: (None if d[0] is None else d) if n == "direction" else a[n]
-                for n in AXIS_NUMBERS}
-        for c in conn.execute(select(AttemptCheck.__table__)
-                              .where(AttemptCheck.attempt_id.in_(select(ids.c.id)))
-                              .order_by(AttemptCheck.attempt_id, AttemptCheck.seq)).mappings():
-            records[c["attempt_id"]]["checks"].append(
-                {k: c[k] for k in ("axis", "name", "value", "limit", "verdict")})
+    c = Attempt.__table__.c
+    # the stored passport stays in the database: a query reads the record's numbers
+    q = select(c.id, c.limits_json, *(c[k] for k in ATTEMPT_FIELDS))
+    if _filtered(filters):
+        q = q.where(c.id.in_(select(_select(filters).subquery().c.id)))
+    q = q.order_by(c.started_utc_ms, c.unit, c.attempt, c.resumed, c.id)
+    i_sim = ATTEMPT_FIELDS.index("simulated")
+    # every attempt of a spec carries the same limits text: parse each text once; each record
+    # gets its own copy (a record is the caller's to change), a flat object's by one dict copy
+    parsed: dict[str, tuple[Any, bool]] = {}
+    records: dict[int, dict[str, Any]] = {}
+    for row in _rows(conn, q):
+        rec = dict(zip(ATTEMPT_FIELDS, row[2:], strict=True))
+        rec["simulated"] = bool(row[2 + i_sim])
+        text = row[1]
+        known = parsed.get(text)
+        if known is None:
+            value = json.loads(text)
+            known = parsed[text] = (value, isinstance(value, dict) and not any(
+                isinstance(v, (dict, list)) for v in value.values()))
+        rec["limits"] = dict(known[0]) if known[1] else json.loads(text)
+        rec["axes"], rec["checks"] = {}, []
+        records[row[0]] = rec
+    return records
+
+
+def _add_axes(conn: Any, filters: Filters, records: dict[int, dict[str, Any]]) -> None:
+    """Each attempt's axes, in the order they were stored."""
+    from sqlalchemy import select
+
+    from harness.station.results.models import AttemptAxis
+
+    c = AttemptAxis.__table__.c
+    q = select(c.attempt_id, c.axis, *(c[n] for n in _AXIS_COLUMNS), c.direction_y,
+               c.direction_z)
+    if _filtered(filters):
+        q = q.where(c.attempt_id.in_(select(_select(filters).subquery().c.id)))
+    # the primary key's order: no sort in the database, and within an attempt the same order
+    # as (attempt_id, id)
+    q = q.order_by(c.id)
+    axes_of = {aid: rec["axes"] for aid, rec in records.items()}
+    for row in _rows(conn, q):
+        axes = axes_of.get(row[0])
+        if axes is None:  # a row of an attempt the selection does not hold
+            continue
+        # the names end before direction_y and _z: they join direction_x below
+        entry = dict(zip(AXIS_NUMBERS, row[2:], strict=False))
+        dx = entry["direction"]
+        if dx is not None:
+            entry["direction"] = [dx, row[-2], row[-1]]
+        axes[row[1]] = entry
+
+
+def _add_checks(conn: Any, filters: Filters, records: dict[int, dict[str, Any]]) -> None:
+    """Each attempt's checks, in the passport's order."""
+    from sqlalchemy import select
+
+    from harness.station.results.models import AttemptCheck
+
+    c = AttemptCheck.__table__.c
+    q = select(c.attempt_id, *(c[k] for k in _CHECK_FIELDS))
+    if _filtered(filters):
+        q = q.where(c.attempt_id.in_(select(_select(filters).subquery().c.id)))
+    q = q.order_by(c.attempt_id, c.seq)
+    checks_of = {aid: rec["checks"] for aid, rec in records.items()}
+    for row in _rows(conn, q):
+        checks = checks_of.get(row[0])
+        if checks is not None:
+            checks.append(dict(zip(_CHECK_FIELDS, row[1:], strict=True)))
+
+
+def query_attempts(engine: Any, filters: Filters = Filters()) -> list[dict[str, Any]]:
+    """The attempt records that match, ordered by start time, unit and attempt. One query per
+    table, joined here by the attempt's row id; without filters the axes and checks are read
+    whole (a selection by the attempts' ids would cost a lookup per row)."""
+    with engine.connect() as conn, _collector_paused():
+        records = _attempt_records(conn, filters)
+        _add_axes(conn, filters, records)
+        _add_checks(conn, filters, records)
     return list(records.values())
 
 
