@@ -225,29 +225,59 @@ class XbarSChart:
 
 def xbar_s_chart(subgroups: Sequence[Sequence[float]]) -> XbarSChart:
     """X̄–S chart of subgroups in time order (at least 2 subgroups of at least 2 values)."""
-    groups = [np.asarray(g, dtype=float) for g in subgroups]
-    if len(groups) < 2 or any(g.size < 2 or not np.all(np.isfinite(g)) for g in groups):
+    groups = [np.asarray(g, dtype=float).ravel() for g in subgroups]
+    sizes = np.array([g.size for g in groups], dtype=np.int64)
+    values = np.concatenate(groups) if groups else np.zeros(0)
+    return xbar_s_chart_flat(values, sizes)
+
+
+def _subgroup_moments(values: NDArray[np.float64],
+                      sizes: NDArray[np.int64]) -> tuple[NDArray[np.float64],
+                                                         NDArray[np.float64]]:
+    """Each subgroup's mean and sample standard deviation (n − 1) of ``values`` laid end to
+    end in subgroups of ``sizes``. The subgroups of one size are reduced as the rows of one
+    matrix: numpy sums a row exactly as it sums the same values alone, so every number equals
+    ``g.mean()`` and ``g.std(ddof=1)`` of its subgroup to the last bit, without a numpy call
+    per subgroup (thousands of lots)."""
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
+    means = np.empty(sizes.size)
+    sds = np.empty(sizes.size)
+    for n in np.unique(sizes).tolist():
+        which = np.flatnonzero(sizes == n)
+        rows = values[starts[which, None] + np.arange(n)]
+        means[which] = rows.mean(axis=1)
+        sds[which] = rows.std(axis=1, ddof=1)
+    return means, sds
+
+
+def xbar_s_chart_flat(values: Sequence[float] | NDArray[np.float64],
+                      sizes: Sequence[int] | NDArray[np.int64]) -> XbarSChart:
+    """:func:`xbar_s_chart` of subgroups given as their values laid end to end in time order
+    (``values``, the values' unit) and the number of values in each (``sizes``): at least 2
+    subgroups of at least 2 finite values."""
+    x = np.asarray(values, dtype=float).ravel()
+    n_i = np.asarray(sizes, dtype=np.int64).ravel()
+    if (n_i.size < 2 or np.any(n_i < 2) or int(n_i.sum()) != x.size
+            or not np.all(np.isfinite(x))):
         raise ValueError("an X̄–S chart needs at least 2 subgroups of at least 2 finite values")
-    sizes = np.array([g.size for g in groups])
-    means = np.array([g.mean() for g in groups])
-    sds = np.array([g.std(ddof=1) for g in groups])
-    c4s = np.array([c4(int(n)) for n in sizes])
+    means, sds = _subgroup_moments(x, n_i)
+    c4_of = {n: c4(n) for n in np.unique(n_i).tolist()}
+    c4s = np.array([c4_of[n] for n in n_i.tolist()])
     sigma = float(np.mean(sds / c4s))
-    grand = float(np.sum(means * sizes) / np.sum(sizes))
-    half = 3.0 * sigma / np.sqrt(sizes)
+    grand = float(np.sum(means * n_i) / np.sum(n_i))
+    half = 3.0 * sigma / np.sqrt(n_i)
     spread = 3.0 * np.sqrt(1.0 - c4s ** 2)
     s_center = c4s * sigma
     s_ucl = (c4s + spread) * sigma
     s_lcl = np.maximum(0.0, c4s - spread) * sigma
-    z = (means - grand) / (sigma / np.sqrt(sizes)) if sigma > 0 else np.zeros_like(means)
+    z = (means - grand) / (sigma / np.sqrt(n_i)) if sigma > 0 else np.zeros_like(means)
     beyond = np.flatnonzero((sds > s_ucl) | (sds < s_lcl)) if sigma > 0 else np.array([], int)
     return XbarSChart(
-        sizes=tuple(int(n) for n in sizes), means=tuple(float(m) for m in means),
-        sds=tuple(float(s) for s in sds), grand_mean=grand, s_bar=float(sds.mean()),
-        sigma=sigma, xbar_ucl=tuple(float(v) for v in grand + half),
-        xbar_lcl=tuple(float(v) for v in grand - half),
-        s_center=tuple(float(v) for v in s_center), s_ucl=tuple(float(v) for v in s_ucl),
-        s_lcl=tuple(float(v) for v in s_lcl), rules=western_electric(z),
+        sizes=tuple(n_i.tolist()), means=tuple(means.tolist()), sds=tuple(sds.tolist()),
+        grand_mean=grand, s_bar=float(sds.mean()), sigma=sigma,
+        xbar_ucl=tuple((grand + half).tolist()), xbar_lcl=tuple((grand - half).tolist()),
+        s_center=tuple(s_center.tolist()), s_ucl=tuple(s_ucl.tolist()),
+        s_lcl=tuple(s_lcl.tolist()), rules=western_electric(z),
         s_beyond=tuple(int(i) for i in beyond))
 
 
