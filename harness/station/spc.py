@@ -26,13 +26,18 @@ is refused with one line naming its index and field.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import gc
+import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from operator import attrgetter, itemgetter
+from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 
 from harness.core.errors import InputError
 from harness.core.spc import (
@@ -44,7 +49,7 @@ from harness.core.spc import (
     capability,
     cusum_drift,
     imr_chart,
-    xbar_s_chart,
+    xbar_s_chart_flat,
     yield_summary,
 )
 
@@ -63,13 +68,22 @@ _AXIS_NUMBERS = (*PARAMETERS, "table_zero_deg", "residual_rms_mps2")
 _REQUIRED: tuple[tuple[str, type | tuple[type, ...]], ...] = (
     ("unit", str), ("attempt", int), ("lot", str), ("product", str), ("station_id", str),
     ("started_utc_ms", int), ("verdict", str), ("axes", dict), ("limits", dict))
+#: The required fields' exact types in :data:`_REQUIRED`'s order, and the one call that reads
+#: them all: the common record is checked in one step.
+_REQUIRED_TYPES = tuple(kind for _, kind in _REQUIRED)
+_get_required = itemgetter(*(key for key, _ in _REQUIRED))
+_get_axis_numbers = itemgetter(*_AXIS_NUMBERS)
+#: The exact types an axis number may have without a closer look.
+_PLAIN_NUMBER_TYPES = frozenset((float, int, type(None)))
 
 
-@dataclass(frozen=True)
-class Attempt:
-    """One validated attempt record (the fields SPC reads)."""
+class Attempt(NamedTuple):
+    """One validated attempt record (the fields SPC reads; ``record`` is its index in the
+    list). Its axes' numbers are rows ``row0``, ``row0 + 1``, … of the batch's
+    :class:`_Numbers`, one per name in ``axes``. An immutable tuple rather than a frozen
+    dataclass: 10⁵ of them are built per report, at a third of the cost."""
 
-    index: int
+    record: int
     unit: str
     attempt: int
     resumed: int
@@ -82,7 +96,8 @@ class Attempt:
     retries: int
     passport_path: str | None
     limits: Mapping[str, Any]
-    axes: Mapping[str, Mapping[str, Any]]
+    axes: tuple[str, ...]
+    row0: int
 
 
 def _number(rec: Mapping[str, Any], key: str, where: str) -> float | None:
@@ -94,11 +109,12 @@ def _number(rec: Mapping[str, Any], key: str, where: str) -> float | None:
     return float(v)
 
 
-def _attempt(i: int, rec: Any) -> Attempt:
-    where = f"record {i}"
-    if not isinstance(rec, Mapping):
-        raise InputError(f"{where}: expected a JSON object (an attempt record), got "
-                         f"{type(rec).__name__}")
+def _check_required(rec: Mapping[str, Any], where: str) -> None:
+    try:
+        if tuple(map(type, _get_required(rec))) == _REQUIRED_TYPES:
+            return  # every field present with exactly its type: nothing to say
+    except KeyError:
+        pass  # the loop names the missing field
     for key, kind in _REQUIRED:
         if key not in rec:
             raise InputError(f"{where}: field '{key}' is missing")
@@ -106,14 +122,40 @@ def _attempt(i: int, rec: Any) -> Attempt:
         if isinstance(v, bool) or not isinstance(v, kind):
             names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
             raise InputError(f"{where}: field '{key}' must be {names}, got {v!r}")
-    for name, entry in rec["axes"].items():
-        if not isinstance(entry, Mapping):
-            raise InputError(f"{where}: field 'axes.{name}' must be an object, got {entry!r}")
-        for key in _AXIS_NUMBERS:
-            v = entry.get(key)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise InputError(f"{where}: field 'axes.{name}.{key}' must be a number or "
-                                 f"null, got {v!r}")
+
+
+def _check_axis(entry: Any, name: str, where: str) -> tuple[Any, ...]:
+    """The axis's numbers in :data:`_AXIS_NUMBERS`' order, each refused unless a number or
+    null (the careful path, for what the common one does not take)."""
+    if not isinstance(entry, Mapping):
+        raise InputError(f"{where}: field 'axes.{name}' must be an object, got {entry!r}")
+    row = tuple(entry.get(key) for key in _AXIS_NUMBERS)
+    for key, v in zip(_AXIS_NUMBERS, row, strict=True):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise InputError(f"{where}: field 'axes.{name}.{key}' must be a number or "
+                             f"null, got {v!r}")
+    return row
+
+
+def _attempt(i: int, rec: Any, rows: list[tuple[Any, ...]]) -> Attempt:
+    """Record ``i`` validated; its axes' numbers are appended to ``rows``, one tuple per axis
+    (a tuple, not a list: the collector stops tracking a tuple of numbers, so 10⁵ records'
+    rows do not make every collection longer)."""
+    where = f"record {i}"
+    if not isinstance(rec, Mapping):
+        raise InputError(f"{where}: expected a JSON object (an attempt record), got "
+                         f"{type(rec).__name__}")
+    _check_required(rec, where)
+    row0 = len(rows)
+    axes = rec["axes"]
+    for name, entry in axes.items():
+        try:  # the common case: a dict with all six, plain numbers, in one call
+            row = _get_axis_numbers(entry) if type(entry) is dict else None
+        except KeyError:
+            row = None
+        if row is None or not _PLAIN_NUMBER_TYPES.issuperset(map(type, row)):
+            row = _check_axis(entry, name, where)
+        rows.append(row)
     resumed = rec.get("resumed", 0) or 0
     retries = rec.get("retries", 0) or 0
     if isinstance(resumed, bool) or not isinstance(resumed, int):
@@ -124,7 +166,26 @@ def _attempt(i: int, rec: Any) -> Attempt:
     return Attempt(i, rec["unit"], rec["attempt"], resumed, rec["lot"], rec["product"],
                    rec["station_id"], rec["started_utc_ms"], rec["verdict"],
                    _number(rec, "station_time_s", where), retries,
-                   path if isinstance(path, str) else None, rec["limits"], rec["axes"])
+                   path if isinstance(path, str) else None, rec["limits"], tuple(axes), row0)
+
+
+@dataclass(frozen=True)
+class _Numbers:
+    """The axes' numbers of a batch of records: ``values`` a row per axis and a column per
+    :data:`_AXIS_NUMBERS` name (each in its own unit), NaN for a null or non-finite number —
+    what SPC leaves out; ``three_d`` per row whether the axis is a 3-D assembly's (its
+    ``direction_error_deg`` is not null)."""
+
+    values: NDArray[np.float64]
+    three_d: NDArray[np.bool_]
+
+
+def _number_table(rows: list[tuple[Any, ...]]) -> _Numbers:
+    values = np.array(rows, dtype=float).reshape(len(rows), len(_AXIS_NUMBERS))
+    values[~np.isfinite(values)] = np.nan
+    col = _AXIS_NUMBERS.index("direction_error_deg")
+    three_d = np.fromiter((r[col] is not None for r in rows), dtype=bool, count=len(rows))
+    return _Numbers(values, three_d)
 
 
 def parse_since(since: str | dt.date | dt.datetime | None) -> int | None:
@@ -281,39 +342,63 @@ def _limit(limits: Mapping[str, Any], name: str) -> float | None:
     return None
 
 
-def _value(entry: Mapping[str, Any], name: str) -> float | None:
-    v = entry.get(name)
-    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-        return float(v)
-    return None
+_order = attrgetter("started_utc_ms", "attempt", "resumed", "record")
 
 
-def _order(a: Attempt) -> tuple[int, int, int, int]:
-    return (a.started_utc_ms, a.attempt, a.resumed, a.index)
+def _first_appearance_groups(codes: NDArray[np.int64]) -> tuple[
+        NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Points grouped by their code, the groups in the order of their first point and each
+    group's points in their own order: (the points' indexes in that order, each group's code,
+    each group's size)."""
+    uniq, first, inverse, counts = np.unique(codes, return_index=True, return_inverse=True,
+                                             return_counts=True)
+    by_first = np.argsort(first, kind="stable")
+    rank = np.empty(uniq.size, dtype=np.int64)
+    rank[by_first] = np.arange(uniq.size)
+    order = np.argsort(rank[inverse.ravel()], kind="stable")
+    return order, uniq[by_first], counts[by_first]
 
 
-def _parameter_spc(product: str, station: str, axis: str, parameter: str,
-                   points: list[tuple[float, Attempt]], limit: float | None) -> ParameterSpc:
-    x = np.fromiter((v for v, _ in points), dtype=float, count=len(points))
-    units = [a.unit for _, a in points]
-    lots = [a.lot for _, a in points]
+@dataclass(frozen=True)
+class _Points:
+    """One parameter's points, in the order the attempts started: ``values`` (the parameter's
+    unit) and ``which``, per point, the index of its attempt in ``attempts``; ``lot_codes``
+    gives each of ``attempts`` its lot as an index into ``lot_names``."""
+
+    values: NDArray[np.float64]
+    which: NDArray[np.int64]
+    attempts: Sequence[Attempt]
+    lot_codes: NDArray[np.int64]
+    lot_names: Sequence[str]
+
+    def who(self, i: int) -> tuple[str, str]:
+        """(unit, lot) of point ``i``."""
+        a = self.attempts[int(self.which[i])]
+        return a.unit, a.lot
+
+
+def _parameter_spc(product: str, station: str, axis: str, parameter: str, points: _Points,
+                   limit: float | None) -> ParameterSpc:
+    x = points.values
     cap = capability(x, limit)
     alarms: list[dict[str, Any]] = []
     imr = imr_chart(x) if x.size >= 2 else None
     if imr is not None:
         for hit in imr.rules:
+            unit, lot = points.who(hit.index)
             alarms.append({"chart": "I", "rule": hit.rule, "index": hit.index, "side": hit.side,
-                           "unit": units[hit.index], "lot": lots[hit.index]})
+                           "unit": unit, "lot": lot})
         for i in imr.mr_beyond:
-            alarms.append({"chart": "MR", "rule": 1, "index": i, "side": 1, "unit": units[i],
-                           "lot": lots[i]})
+            unit, lot = points.who(i)
+            alarms.append({"chart": "MR", "rule": 1, "index": i, "side": 1, "unit": unit,
+                           "lot": lot})
     # X̄–S subgroups: the lots, in the order of their first current attempt
-    by_lot: dict[str, list[float]] = {}
-    for v, lot in zip(x.tolist(), lots, strict=True):
-        by_lot.setdefault(lot, []).append(v)
-    sub = [(lot, vs) for lot, vs in by_lot.items() if len(vs) >= 2]
-    xbs = xbar_s_chart([vs for _, vs in sub]) if len(sub) >= 2 else None
-    sub_lots = tuple(lot for lot, _ in sub)
+    order, lot_codes, sizes = _first_appearance_groups(points.lot_codes[points.which])
+    kept = sizes >= 2
+    in_kept = np.repeat(kept, sizes)  # the points are grouped lot by lot in that order
+    sub_lots = tuple(points.lot_names[c] for c in lot_codes[kept].tolist())
+    xbs = (xbar_s_chart_flat(x[order][in_kept], sizes[kept]) if len(sub_lots) >= 2
+           else None)
     if xbs is not None:
         for hit in xbs.rules:
             alarms.append({"chart": "Xbar", "rule": hit.rule, "index": hit.index,
@@ -321,17 +406,73 @@ def _parameter_spc(product: str, station: str, axis: str, parameter: str,
         for i in xbs.s_beyond:
             alarms.append({"chart": "S", "rule": 1, "index": i, "side": 0, "unit": None,
                            "lot": sub_lots[i]})
-    start = max(0, len(points) - PLOT_POINTS)
+    start = max(0, x.size - PLOT_POINTS)
+    tail = [points.attempts[w] for w in points.which[start:].tolist()]
     return ParameterSpc(product, station, axis, parameter, cap, imr, xbs, sub_lots,
-                        tuple(alarms), tuple(x[start:].tolist()), tuple(units[start:]),
-                        tuple(lots[start:]), start)
+                        tuple(alarms), tuple(x[start:].tolist()), tuple(a.unit for a in tail),
+                        tuple(a.lot for a in tail), start)
+
+
+def _parameter_points(cur: Sequence[Attempt], numbers: _Numbers) -> list[
+        tuple[tuple[str, str, str, str], _Points]]:
+    """Every parameter's points from the current attempts (in start order), sorted by
+    (product, station, axis, parameter); a parameter without a finite value has none."""
+    lot_code: dict[str, int] = {}
+    codes = np.fromiter((lot_code.setdefault(a.lot, len(lot_code)) for a in cur),
+                        dtype=np.int64, count=len(cur))
+    lot_names = tuple(lot_code)
+    # per (product, station, axis): the attempts' indexes in ``cur`` and their number rows
+    by_axis: dict[tuple[str, str, str], tuple[list[int], list[int]]] = {}
+    for k, a in enumerate(cur):
+        for j, axis in enumerate(a.axes):
+            key = (a.product, a.station, axis)
+            got = by_axis.get(key)
+            if got is None:
+                got = by_axis[key] = ([], [])
+            got[0].append(k)
+            got[1].append(a.row0 + j)
+    out = []
+    for (product, station, axis), (which, rows) in by_axis.items():
+        which_a = np.array(which, dtype=np.int64)
+        table = numbers.values[rows]
+        flat = ~numbers.three_d[rows]
+        for col, name in enumerate(PARAMETERS):
+            ok = ~np.isnan(table[:, col])
+            # a 3-D axis's misalignment_deg is its direction error under the per-axis name:
+            # charted once, as direction_error_deg
+            if name == "misalignment_deg":
+                ok &= flat
+            if ok.any():
+                out.append(((product, station, axis, name),
+                            _Points(table[ok, col], which_a[ok], cur, codes, lot_names)))
+    out.sort(key=lambda kp: kp[0])
+    return out
 
 
 def _mean(values: list[float]) -> float:
     return sum(values) / len(values) if values else math.nan
 
 
-def _health(station: str, attempts: list[Attempt]) -> StationHealth:
+def _lot_means(groups: Sequence[Sequence[Attempt]], column: NDArray[np.float64]) -> list[float]:
+    """Per group of attempts, the mean of ``column``'s finite numbers over their axes (NaN:
+    none), summed in the attempts' and axes' order as a plain loop would."""
+    ordered = [a for g in groups for a in g]
+    n_axes = np.fromiter((len(a.axes) for a in ordered), dtype=np.int64, count=len(ordered))
+    row0 = np.fromiter((a.row0 for a in ordered), dtype=np.int64, count=len(ordered))
+    ends = np.cumsum(n_axes)
+    # the attempts' rows of the number table, laid end to end
+    values = column[np.arange(int(ends[-1]) if ends.size else 0)
+                    - np.repeat(ends - n_axes - row0, n_axes)]
+    bounds = np.concatenate(([0], ends))[np.cumsum([0, *map(len, groups)])].tolist()
+    out = []
+    for lo, hi in itertools.pairwise(bounds):
+        seg = values[lo:hi]
+        # a list's sum: the same additions in the same order as the per-attempt loop had
+        out.append(_mean(seg[~np.isnan(seg)].tolist()))
+    return out
+
+
+def _health(station: str, attempts: list[Attempt], numbers: _Numbers) -> StationHealth:
     """Per lot, in the order the lots started: the mean table zero, residual RMS and station
     time of the lot's attempts, and the retries summed over them. Lot by lot, not attempt by
     attempt: a station drifts over days, and a CUSUM over 10⁵ single attempts would raise a
@@ -340,18 +481,12 @@ def _health(station: str, attempts: list[Attempt]) -> StationHealth:
     for a in attempts:
         by_lot.setdefault(a.lot, []).append(a)
     lots = tuple(by_lot)
-    tz: list[float] = []
-    rms: list[float] = []
-    times: list[float] = []
-    retries: list[float] = []
-    for lot in lots:
-        group = by_lot[lot]
-        tz.append(_mean([v for a in group for e in a.axes.values()
-                         if (v := _value(e, "table_zero_deg")) is not None]))
-        rms.append(_mean([v for a in group for e in a.axes.values()
-                          if (v := _value(e, "residual_rms_mps2")) is not None]))
-        times.append(_mean([a.station_time_s for a in group if a.station_time_s is not None]))
-        retries.append(float(sum(a.retries for a in group)))
+    groups = list(by_lot.values())
+    tz = _lot_means(groups, numbers.values[:, _AXIS_NUMBERS.index("table_zero_deg")])
+    rms = _lot_means(groups, numbers.values[:, _AXIS_NUMBERS.index("residual_rms_mps2")])
+    times = [_mean([a.station_time_s for a in g if a.station_time_s is not None])
+             for g in groups]
+    retries = [float(sum(a.retries for a in g)) for g in groups]
     limit_tz = _limit(attempts[-1].limits, "table_zero_deg") if attempts else None
     series = []
     for name, unit, vals, lim in (("table_zero_deg", "deg", tz, limit_tz),
@@ -373,6 +508,22 @@ def _page(passport_path: str | None) -> str | None:
     return passport_path[: -len(".passport.json")] + ".html"
 
 
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector held off for the block, then restored as it was. Building
+    10⁵ records makes some 3·10⁵ long-lived containers, and on the way the collector would
+    make a dozen full passes, each over every object of the process — a second or more of
+    the build; the records hold no reference cycles, so those passes find nothing (reference
+    counting frees all the rest as usual)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def spc_from_records(records: Sequence[Any], product: str | None = None,
                      station: str | None = None,
                      since: str | dt.date | dt.datetime | None = None) -> SpcReport:
@@ -381,7 +532,15 @@ def spc_from_records(records: Sequence[Any], product: str | None = None,
     if isinstance(records, (str, bytes)) or not isinstance(records, Sequence):
         raise InputError("records: expected a JSON list of attempt records")
     since_ms = parse_since(since)
-    attempts = [_attempt(i, r) for i, r in enumerate(records)]
+    with _collector_paused():
+        return _spc(records, product, station, since_ms)
+
+
+def _spc(records: Sequence[Any], product: str | None, station: str | None,
+         since_ms: int | None) -> SpcReport:
+    rows: list[tuple[Any, ...]] = []
+    attempts = [_attempt(i, r, rows) for i, r in enumerate(records)]
+    numbers = _number_table(rows)
     chosen = [a for a in attempts
               if (product is None or a.product == product)
               and (station is None or a.station == station)
@@ -397,21 +556,10 @@ def spc_from_records(records: Sequence[Any], product: str | None = None,
             first[key] = a  # the latest resumption of attempt 1 stands for it
     cur = sorted(current.values(), key=_order)
 
-    groups: dict[tuple[str, str, str, str], list[tuple[float, Attempt]]] = {}
-    for a in cur:
-        for axis, entry in a.axes.items():
-            # a 3-D axis's misalignment_deg is its direction error under the per-axis name:
-            # charted once, as direction_error_deg
-            three_d = entry.get("direction_error_deg") is not None
-            for name in PARAMETERS:
-                v = _value(entry, name)
-                if v is None or (three_d and name == "misalignment_deg"):
-                    continue
-                gkey = (a.product, a.station, axis, name)
-                groups.setdefault(gkey, []).append((v, a))
     # the latest attempt's spec stands for the group
-    params = tuple(_parameter_spc(*key, pts, _limit(pts[-1][1].limits, key[3]))
-                   for key, pts in sorted(groups.items()))
+    params = tuple(_parameter_spc(*key, pts,
+                                  _limit(pts.attempts[int(pts.which[-1])].limits, key[3]))
+                   for key, pts in _parameter_points(cur, numbers))
 
     yields = []
     for prod in sorted({k[0] for k in current}):
@@ -423,7 +571,7 @@ def spc_from_records(records: Sequence[Any], product: str | None = None,
     by_station: dict[str, list[Attempt]] = {}
     for a in chosen:
         by_station.setdefault(a.station, []).append(a)
-    health = tuple(_health(st, atts) for st, atts in sorted(by_station.items()))
+    health = tuple(_health(st, atts, numbers) for st, atts in sorted(by_station.items()))
 
     unit_pages: dict[str, str] = {}
     lot_pages: dict[str, str] = {}
