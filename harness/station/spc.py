@@ -26,12 +26,10 @@ is refused with one line naming its index and field.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
-import gc
 import itertools
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from operator import attrgetter, itemgetter
 from typing import Any, NamedTuple
@@ -52,6 +50,7 @@ from harness.core.spc import (
     xbar_s_chart_flat,
     yield_summary,
 )
+from harness.station.gcpause import collector_paused
 
 #: The per-axis parameters charted, in the passport's number names.
 PARAMETERS: tuple[str, ...] = ("bias_mps2", "scale_error_ppm", "misalignment_deg",
@@ -508,22 +507,6 @@ def _page(passport_path: str | None) -> str | None:
     return passport_path[: -len(".passport.json")] + ".html"
 
 
-@contextlib.contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The cyclic garbage collector held off for the block, then restored as it was. Building
-    10⁵ records makes some 3·10⁵ long-lived containers, and on the way the collector would
-    make a dozen full passes, each over every object of the process — a second or more of
-    the build; the records hold no reference cycles, so those passes find nothing (reference
-    counting frees all the rest as usual)."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
-
-
 def spc_from_records(records: Sequence[Any], product: str | None = None,
                      station: str | None = None,
                      since: str | dt.date | dt.datetime | None = None) -> SpcReport:
@@ -532,7 +515,7 @@ def spc_from_records(records: Sequence[Any], product: str | None = None,
     if isinstance(records, (str, bytes)) or not isinstance(records, Sequence):
         raise InputError("records: expected a JSON list of attempt records")
     since_ms = parse_since(since)
-    with _collector_paused():
+    with collector_paused():
         return _spc(records, product, station, since_ms)
 
 

@@ -4,10 +4,8 @@ per attempt and axis, for MES import)."""
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import datetime as dt
-import gc
 import io
 import json
 from collections.abc import Iterator
@@ -15,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.core.errors import InputError
+from harness.station.gcpause import collector_paused
 from harness.station.results.record import ATTEMPT_FIELDS, AXIS_NUMBERS
 
 #: CSV columns: the attempt's fields, the axis, its numbers (direction as three columns).
@@ -79,22 +78,6 @@ def _select(filters: Filters) -> Any:
 #: after them
 _AXIS_COLUMNS = tuple("direction_x" if n == "direction" else n for n in AXIS_NUMBERS)
 _CHECK_FIELDS = ("axis", "name", "value", "limit", "verdict")
-
-
-@contextlib.contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The cyclic garbage collector held off for the block, then restored as it was. Building
-    10⁵ records makes some 3·10⁵ long-lived containers, and on the way the collector would
-    make a dozen full passes, each over every object of the process — a second or more of
-    the build — that find nothing: the records hold no reference cycles (reference counting
-    frees everything else as usual, and a cycle made meanwhile waits for the next pass)."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 #: rows fetched at a time: far cheaper than one by one, and only a chunk's row objects are
@@ -194,7 +177,7 @@ def query_attempts(engine: Any, filters: Filters = Filters()) -> list[dict[str, 
     """The attempt records that match, ordered by start time, unit and attempt. One query per
     table, joined here by the attempt's row id; without filters the axes and checks are read
     whole (a selection by the attempts' ids would cost a lookup per row)."""
-    with engine.connect() as conn, _collector_paused():
+    with engine.connect() as conn, collector_paused():
         records = _attempt_records(conn, filters)
         _add_axes(conn, filters, records)
         _add_checks(conn, filters, records)
