@@ -144,24 +144,6 @@ def _journey(srv: ws.Served, tmp_path: Path, serials: list[str]) -> str:
         assert driver.find_element("tag name", "html").get_attribute("lang") == "ru"
         _shot(driver, tmp_path, "station-done-ru")
         _by(driver, "lang-en").click()
-
-        # abort a second lot in the page, then resume it there
-        _until("the lot done", lambda: _visible(driver, "new-lot")).click()
-        _until("the plate again", lambda: _visible(driver, "slot-serial-1"))
-        for n, serial in enumerate(["U3", "U4"], 1):
-            _by(driver, f"slot-serial-{n}").send_keys(serial)
-        _by(driver, "start-lot").click()
-        _answer_in_page(driver, stop_after=4)
-        # a prompt is open: the operator aborts in the dialog (the lot's abort button, behind
-        # it, is for a motorised stage's lot)
-        _by(driver, "prompt-abort").click()
-        _until("INCOMPLETE tiles", lambda: set(_tiles(driver, ["U3", "U4"]).values())
-               == {"INCOMPLETE"})
-        _until("the lot done", lambda: _visible(driver, "new-lot")).click()
-        _until("resume", lambda: _visible(driver, "resume-lot")).click()
-        _answer_in_page(driver)
-        _until("the resumed verdicts", lambda: _tiles(driver, ["U3", "U4"])
-               == {"U3": "PASS", "U4": "PASS"})
         severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
         assert not severe, severe
     return str(state["lot"]["name"])
@@ -188,10 +170,11 @@ def test_an_operator_runs_a_lot_in_the_browser(tmp_path: Path) -> None:
         assert ws.numbers(srv_passports[s]) == ws.numbers(cli_passports[s])
 
 
-def test_the_lots_abort_button_stops_a_motorised_lot(tmp_path: Path) -> None:
+def test_the_lots_abort_button_stops_a_motorised_lot_and_the_page_resumes_it(
+        tmp_path: Path) -> None:
     browser.require_browser()
     plan = ws.write_plan(tmp_path)
-    with ws.serving(tmp_path, plan, "--sim-time-scale", "20", stage="zaber-ascii") as srv, \
+    with ws.serving(tmp_path, plan, "--sim-time-scale", "40", stage="zaber-ascii") as srv, \
             browser.headless_chromium(tmp_path) as driver:
         driver.get(srv.url + "/")
         _until("the sign-in field", lambda: _visible(driver, "operator-name"))
@@ -208,6 +191,11 @@ def test_the_lots_abort_button_stops_a_motorised_lot(tmp_path: Path) -> None:
         _until("the confirmation", lambda: _visible(driver, "abort-confirm")).click()
         _until("INCOMPLETE tiles", lambda: _tiles(driver, ["M1", "M2"])
                == {"M1": "INCOMPLETE", "M2": "INCOMPLETE"})
-        _until("resume offered", lambda: _visible(driver, "new-lot")).click()
-        assert _until("resume", lambda: _visible(driver, "resume-lot")).get_attribute(
-            "data-lot").startswith("SIM-")
+        _until("the lot done", lambda: _visible(driver, "new-lot")).click()
+        resume = _until("resume", lambda: _visible(driver, "resume-lot"))
+        assert resume.get_attribute("data-lot").startswith("SIM-")
+        resume.click()
+        _until("the resumed verdicts", lambda: _tiles(driver, ["M1", "M2"])
+               == {"M1": "PASS", "M2": "PASS"})
+        severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
+        assert not severe, severe
