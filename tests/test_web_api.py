@@ -354,3 +354,18 @@ def test_a_motorised_lot_streams_its_faults_counts_down_and_aborts_to_a_resume(
     docs = ws.passports(reports / lot, ["M1", "M2"])
     assert {d["verdict"] for d in docs.values()} == {"PASS"}
     assert {d["station"]["operator"] for d in docs.values()} == {"B. Petrov"}
+
+
+def test_an_abort_while_a_prompt_waits_answers_it_abort(tmp_path: Path) -> None:
+    plan = ws.write_plan(tmp_path)
+    with ws.serving(tmp_path, plan) as srv, srv.client() as c:
+        c.post("/api/sign-in", json={"operator": "op"})
+        assert c.post("/api/start", json={"serials": ["P1", "P2"]}).status_code == 202
+        state = ws.answer_prompts(c, stop_after=3)
+        stale = state["prompt"]["n"] - 1
+        assert c.post("/api/answer", json={"n": stale, "answer": "0"}).status_code == 409
+        assert c.post("/api/abort", json={}).status_code == 202
+        state = ws.wait_for(c, lambda s: s["lot"]["state"] == "done")
+    assert state["lot"]["exit_code"] == 2 and "operator aborted" in state["lot"]["message"]
+    assert {u["state"] for u in state["units"]} == {"INCOMPLETE"}
+    assert state["resumable"] == [{"lot": state["lot"]["name"], "units": ["P1", "P2"]}]
