@@ -202,16 +202,6 @@ class LotRunner:
                     entry["page"] = f"/reports/{entry['lot']}/index.html"
         self.view.recent_lots = from_db if from_db else recent_lots(reports)
 
-    def wait(self, timeout_s: float | None = None) -> int | None:
-        """Wait for the running lot's process (tests, shutdown); its exit code or None."""
-        proc = self._proc
-        if proc is None:
-            return None
-        try:
-            return proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            return None
-
     # --- the process -----------------------------------------------------------------------
 
     def _new_lot_name(self) -> str:
