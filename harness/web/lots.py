@@ -27,25 +27,20 @@ def _lot_folders(reports: Path) -> list[Path]:
     return sorted(folders, key=lambda p: p.stat().st_mtime, reverse=True)
 
 
-def _plate(folder: Path) -> list[str]:
-    manifest = read_manifest(folder)
-    return list(dict.fromkeys(str(e["unit"]) for e in manifest.lines))
-
-
 def resumable_lots(reports: Path) -> list[dict[str, Any]]:
     """Lots whose units' latest attempts ``--resume`` would continue or seal, newest first:
     ``lot`` and ``units`` (plate order, as the manifest first lists them)."""
     out = []
     for folder in _lot_folders(reports):
         try:
-            units = _plate(folder)
+            manifest = read_manifest(folder)
+            units = list(dict.fromkeys(str(e["unit"]) for e in manifest.lines))
         except (ManifestError, OSError, KeyError):
             continue
         pending = []
         for unit in units:
             try:
-                start = plan_unit(folder, folder.name, unit, True,
-                                  read_manifest(folder).latest(unit))
+                start = plan_unit(folder, folder.name, unit, True, manifest.latest(unit))
             except (HarnessError, OSError):
                 continue
             if start.action in ("resume", "seal"):

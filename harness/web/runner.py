@@ -78,15 +78,13 @@ def lot_argv(setup: StationSetup, serials: Sequence[str], lot: str, resume: bool
 
 class LotRunner:
     """One lot at a time: starts it, relays the stream into the :class:`StationView`, answers
-    prompts, aborts. Thread-safe: ``lock`` guards ``view``; ``on_change`` is called (from any
-    thread) after every change."""
+    prompts, aborts. Thread-safe: ``lock`` guards ``view``, whose ``version`` counts the
+    changes the event streams follow."""
 
-    def __init__(self, setup: StationSetup, *, on_change: Callable[[], None] | None = None,
-                 python: str = sys.executable) -> None:
+    def __init__(self, setup: StationSetup, *, python: str = sys.executable) -> None:
         self.setup = setup
         self.view = StationView(station=dict(setup.station_info, slots=setup.slots))
         self.lock = threading.RLock()
-        self._on_change = on_change or (lambda: None)
         self._python = python
         self._proc: subprocess.Popen[bytes] | None = None
         self._answers: IO[str] | None = None
@@ -101,7 +99,6 @@ class LotRunner:
                 raise Busy("a lot is running: the operator changes after it")
             self.view.operator = operator
             self.view.changed()
-        self._on_change()
 
     def sign_out(self) -> None:
         with self.lock:
@@ -109,7 +106,6 @@ class LotRunner:
                 raise Busy("a lot is running: sign out after it")
             self.view.operator = None
             self.view.changed()
-        self._on_change()
 
     def check_serials(self, serials: Sequence[str]) -> list[str]:
         """The plate's serials, one per slot, checked as ``harness accept`` checks them; the
@@ -148,7 +144,6 @@ class LotRunner:
             if self.setup.check_argv is not None:
                 self.setup.check_argv(argv)
             self._spawn(argv, lot, plate, resume=resume_lot is not None)
-        self._on_change()
         return lot
 
     def resume(self, lot: str) -> str:
@@ -166,7 +161,6 @@ class LotRunner:
                 raise Busy(f"prompt {n}: not the question asked now")
             self._send_answer(n, answer)
             self.view.answered(n)
-        self._on_change()
 
     def abort(self) -> None:
         """Stop the lot: the stage to rest, the journals "aborted", the passports INCOMPLETE
@@ -184,7 +178,6 @@ class LotRunner:
             else:
                 os.kill(proc.pid, signal.SIGINT)
             self.view.event("abort", "abort asked at the operator station", time.time())
-        self._on_change()
 
     def refresh_lots(self) -> None:
         with self.lock:
@@ -260,7 +253,6 @@ class LotRunner:
                 if isinstance(msg, dict):
                     with self.lock:
                         self.view.apply(msg, time.time())
-                    self._on_change()
         code = proc.wait()
         message = _last_line(log_path, offset) if code != 0 else None
         with self.lock:
@@ -270,7 +262,6 @@ class LotRunner:
                 self._answers = None
             self._set_lots()  # with the verdicts: a page never sees the lot done but listed
             self.view.finish(code, message)
-        self._on_change()
 
 
 def _last_line(path: Path, offset: int) -> str | None:
